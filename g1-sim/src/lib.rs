@@ -1,0 +1,653 @@
+//! # g1-sim: the G1 simulated in MuJoCo
+//!
+//! - [`G1Sim`]: a compiled G1 scene with its layout checked against `g1-model` (29 hinge
+//!   joints in motor order, one torque motor per joint, in the same order) and the index maps
+//!   between motor order and MuJoCo's `qpos` / `qvel` / `ctrl`.
+//! - [`World`]: one simulated world: its own `mjData` plus the current motor commands. Each
+//!   physics step evaluates the G1 motor controller law ([`g1_model::motor::pd_torque`]) from
+//!   the current joint state and writes the torques to `ctrl`, like the robot's motor drivers.
+//! - [`BatchSim`]: N worlds over one shared `Model`, stepped in parallel on a fixed-size thread
+//!   pool. Worlds never share mutable state and each is advanced by exactly one thread per call,
+//!   so results are bit-identical for the same seed and inputs whatever the thread count.
+
+use std::sync::Arc;
+
+use g1_model::mjcf::{RobotOptions, Scene};
+use g1_model::motor::{MotorCommand, hold, pd_torque};
+use g1_model::{JOINTS, NUM_JOINTS};
+use mujoco::{Data, JointType, Model};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// Errors of the G1 simulation layer.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// MuJoCo failed (load, step, …).
+    #[error(transparent)]
+    MuJoCo(#[from] mujoco::Error),
+    /// The model does not have the G1 layout tracc requires.
+    #[error("model layout: {0}")]
+    Layout(String),
+    /// A world failed while stepping.
+    #[error("world {world}: {source}")]
+    World {
+        /// Index of the failing world (the lowest one, if several failed).
+        world: usize,
+        /// What went wrong.
+        source: Box<SimError>,
+    },
+    /// A state given to the simulator holds NaN or infinity.
+    #[error("non-finite value in {field}[{index}]")]
+    NonFinite {
+        /// Field name.
+        field: &'static str,
+        /// Element index.
+        index: usize,
+    },
+    /// Bad argument.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, SimError>;
+
+/// Floating-base robot state in motor order.
+///
+/// Frames: the pelvis pose is in the world (Z-up); its linear velocity is in the world frame and
+/// its angular velocity in the pelvis (body) frame, as MuJoCo's free-joint `qvel` stores them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotState {
+    /// Pelvis origin in the world, m.
+    pub pelvis_in_world_m: [f64; 3],
+    /// Pelvis orientation in the world, quaternion **wxyz**.
+    pub pelvis_quat_wxyz: [f64; 4],
+    /// Pelvis linear velocity in the world frame, m/s.
+    pub pelvis_lin_vel_in_world_m_s: [f64; 3],
+    /// Pelvis angular velocity in the pelvis frame, rad/s.
+    pub pelvis_ang_vel_in_body_rad_s: [f64; 3],
+    /// Joint positions in motor order, rad.
+    pub q_rad: [f64; NUM_JOINTS],
+    /// Joint velocities in motor order, rad/s.
+    pub dq_rad_s: [f64; NUM_JOINTS],
+}
+
+impl RobotState {
+    /// A resting state at a keyframe.
+    pub fn at_rest(key: &g1_model::pose::Keyframe) -> RobotState {
+        RobotState {
+            pelvis_in_world_m: key.pelvis_in_world_m,
+            pelvis_quat_wxyz: key.pelvis_quat_wxyz,
+            pelvis_lin_vel_in_world_m_s: [0.0; 3],
+            pelvis_ang_vel_in_body_rad_s: [0.0; 3],
+            q_rad: key.q_rad,
+            dq_rad_s: [0.0; NUM_JOINTS],
+        }
+    }
+
+    /// Error naming the first non-finite field, if any.
+    pub fn check_finite(&self) -> Result<()> {
+        let fields: [(&'static str, &[f64]); 6] = [
+            ("pelvis_in_world_m", &self.pelvis_in_world_m),
+            ("pelvis_quat_wxyz", &self.pelvis_quat_wxyz),
+            (
+                "pelvis_lin_vel_in_world_m_s",
+                &self.pelvis_lin_vel_in_world_m_s,
+            ),
+            (
+                "pelvis_ang_vel_in_body_rad_s",
+                &self.pelvis_ang_vel_in_body_rad_s,
+            ),
+            ("q_rad", &self.q_rad),
+            ("dq_rad_s", &self.dq_rad_s),
+        ];
+        for (field, xs) in fields {
+            if let Some(index) = xs.iter().position(|x| !x.is_finite()) {
+                return Err(SimError::NonFinite { field, index });
+            }
+        }
+        Ok(())
+    }
+
+    /// Uprightness of the pelvis: the world-z component of its body z axis (1 = upright).
+    pub fn uprightness(&self) -> f64 {
+        let [_, x, y, _] = self.pelvis_quat_wxyz;
+        1.0 - 2.0 * (x * x + y * y)
+    }
+}
+
+/// Index maps between motor order and MuJoCo arrays.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    /// `qpos` address of the free joint (pelvis xyz + quat wxyz).
+    pub root_qpos: usize,
+    /// `qvel` address of the free joint.
+    pub root_dof: usize,
+    /// Pelvis body id.
+    pub pelvis_body: usize,
+    /// `qpos` address of each joint, motor order.
+    pub qpos: [usize; NUM_JOINTS],
+    /// `qvel` address of each joint, motor order.
+    pub dof: [usize; NUM_JOINTS],
+    /// `ctrl` index of each joint's motor, motor order.
+    pub ctrl: [usize; NUM_JOINTS],
+    /// Torque limit of each motor, N·m.
+    pub effort_limit_nm: [f64; NUM_JOINTS],
+}
+
+impl Layout {
+    /// Derive and check the layout of a G1 model: the free joint, 29 hinges named as in
+    /// `g1-model` in motor order, and one motor per joint with `ctrlrange` = ±effort limit.
+    pub fn of(model: &Model) -> Result<Layout> {
+        let root = model.joint_id(g1_model::ROOT_JOINT)?;
+        if model.joint_type(root)? != JointType::Free {
+            return Err(SimError::Layout(format!(
+                "{} is not a free joint",
+                g1_model::ROOT_JOINT
+            )));
+        }
+        let mut layout = Layout {
+            root_qpos: model.joint_qpos_adr(root)?,
+            root_dof: model.joint_dof_adr(root)?,
+            pelvis_body: model.body_id(g1_model::ROOT_BODY)?,
+            qpos: [0; NUM_JOINTS],
+            dof: [0; NUM_JOINTS],
+            ctrl: [0; NUM_JOINTS],
+            effort_limit_nm: g1_model::effort_limits_nm(),
+        };
+        for (i, spec) in JOINTS.iter().enumerate() {
+            let j = model.joint_id(spec.name)?;
+            if model.joint_type(j)? != JointType::Hinge {
+                return Err(SimError::Layout(format!("{} is not a hinge", spec.name)));
+            }
+            layout.qpos[i] = model.joint_qpos_adr(j)?;
+            layout.dof[i] = model.joint_dof_adr(j)?;
+            if i > 0 && layout.qpos[i] <= layout.qpos[i - 1] {
+                return Err(SimError::Layout(format!(
+                    "{} is out of motor order in qpos (address {} after {})",
+                    spec.name,
+                    layout.qpos[i],
+                    layout.qpos[i - 1]
+                )));
+            }
+            let a = model.actuator_id(g1_model::mjcf::actuator_name(spec.name))?;
+            if model.actuator_joint(a)? != j {
+                return Err(SimError::Layout(format!(
+                    "actuator {a} does not drive {}",
+                    spec.name
+                )));
+            }
+            let (lo, hi) = model.actuator_ctrl_range(a)?;
+            if lo != -spec.effort_limit_nm || hi != spec.effort_limit_nm {
+                return Err(SimError::Layout(format!(
+                    "actuator of {} has ctrlrange [{lo}, {hi}], expected ±{}",
+                    spec.name, spec.effort_limit_nm
+                )));
+            }
+            layout.ctrl[i] = a;
+        }
+        Ok(layout)
+    }
+}
+
+/// A compiled G1 scene and its layout, shareable across threads.
+#[derive(Debug, Clone)]
+pub struct G1Sim {
+    model: Arc<Model>,
+    layout: Arc<Layout>,
+    scene: Option<Scene>,
+}
+
+impl G1Sim {
+    /// Generate a scene's MJCF, compile it and check its layout.
+    pub fn from_scene(scene: &Scene, robot: &RobotOptions) -> Result<G1Sim> {
+        let model = Model::from_xml_str(&scene.to_mjcf(robot))?;
+        let mut sim = Self::from_model(model)?;
+        sim.scene = Some(*scene);
+        Ok(sim)
+    }
+
+    /// Wrap an already compiled model (e.g. loaded from a user's MJCF file).
+    pub fn from_model(model: Model) -> Result<G1Sim> {
+        if model.timestep_s() != g1_model::PHYSICS_DT_S {
+            return Err(SimError::Layout(format!(
+                "timestep is {} s, tracc's control decimation needs {} s (240 Hz)",
+                model.timestep_s(),
+                g1_model::PHYSICS_DT_S
+            )));
+        }
+        let layout = Layout::of(&model)?;
+        Ok(G1Sim {
+            model: Arc::new(model),
+            layout: Arc::new(layout),
+            scene: None,
+        })
+    }
+
+    /// The shared model.
+    pub fn model(&self) -> &Arc<Model> {
+        &self.model
+    }
+    /// The index maps.
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+    /// The scene description this model was generated from, if any.
+    pub fn scene(&self) -> Option<&Scene> {
+        self.scene.as_ref()
+    }
+    /// A new world of this scene at a resting state.
+    pub fn world(&self, state: &RobotState) -> Result<World> {
+        let mut w = World {
+            data: Data::new(&self.model)?,
+            layout: Arc::clone(&self.layout),
+            cmd: hold(&state.q_rad),
+        };
+        w.reset(state)?;
+        Ok(w)
+    }
+}
+
+/// One simulated world: MuJoCo data plus the motor commands its PD tracks.
+#[derive(Debug)]
+pub struct World {
+    data: Data,
+    layout: Arc<Layout>,
+    cmd: [MotorCommand; NUM_JOINTS],
+}
+
+impl World {
+    /// MuJoCo data (read-only: derived quantities are as of the last step).
+    pub fn data(&self) -> &Data {
+        &self.data
+    }
+    /// MuJoCo data, mutably (for task objects, perturbations).
+    pub fn data_mut(&mut self) -> &mut Data {
+        &mut self.data
+    }
+    /// Current motor commands.
+    pub fn command(&self) -> &[MotorCommand; NUM_JOINTS] {
+        &self.cmd
+    }
+    /// Set the motor commands held until the next call.
+    pub fn set_command(&mut self, cmd: &[MotorCommand; NUM_JOINTS]) {
+        self.cmd = *cmd;
+    }
+
+    /// Reset the physics (time 0, no warm start) to a robot state; the motors hold its joint
+    /// positions with the convention gains until a command is set. Task objects return to their
+    /// model defaults.
+    pub fn reset(&mut self, state: &RobotState) -> Result<()> {
+        state.check_finite()?;
+        self.data.reset()?;
+        let l = &self.layout;
+        let qpos = self.data.qpos_mut();
+        qpos[l.root_qpos..l.root_qpos + 3].copy_from_slice(&state.pelvis_in_world_m);
+        let q = state.pelvis_quat_wxyz;
+        let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        if norm < 1e-9 {
+            return Err(SimError::Invalid("pelvis_quat_wxyz has zero norm".into()));
+        }
+        for k in 0..4 {
+            qpos[l.root_qpos + 3 + k] = q[k] / norm;
+        }
+        for i in 0..NUM_JOINTS {
+            qpos[l.qpos[i]] = state.q_rad[i];
+        }
+        let qvel = self.data.qvel_mut();
+        qvel[l.root_dof..l.root_dof + 3].copy_from_slice(&state.pelvis_lin_vel_in_world_m_s);
+        qvel[l.root_dof + 3..l.root_dof + 6].copy_from_slice(&state.pelvis_ang_vel_in_body_rad_s);
+        for i in 0..NUM_JOINTS {
+            qvel[l.dof[i]] = state.dq_rad_s[i];
+        }
+        self.cmd = hold(&state.q_rad);
+        self.data.forward()?;
+        Ok(())
+    }
+
+    /// The robot state now.
+    pub fn state(&self) -> RobotState {
+        let l = &self.layout;
+        let qpos = self.data.qpos();
+        let qvel = self.data.qvel();
+        let r = l.root_qpos;
+        let d = l.root_dof;
+        RobotState {
+            pelvis_in_world_m: [qpos[r], qpos[r + 1], qpos[r + 2]],
+            pelvis_quat_wxyz: [qpos[r + 3], qpos[r + 4], qpos[r + 5], qpos[r + 6]],
+            pelvis_lin_vel_in_world_m_s: [qvel[d], qvel[d + 1], qvel[d + 2]],
+            pelvis_ang_vel_in_body_rad_s: [qvel[d + 3], qvel[d + 4], qvel[d + 5]],
+            q_rad: core::array::from_fn(|i| qpos[l.qpos[i]]),
+            dq_rad_s: core::array::from_fn(|i| qvel[l.dof[i]]),
+        }
+    }
+
+    /// Write the motor PD torques for the current joint state into `ctrl`.
+    fn apply_motor_pd(&mut self) {
+        let l = &self.layout;
+        let mut tau = [0.0; NUM_JOINTS];
+        {
+            let qpos = self.data.qpos();
+            let qvel = self.data.qvel();
+            for i in 0..NUM_JOINTS {
+                tau[i] = pd_torque(
+                    &self.cmd[i],
+                    qpos[l.qpos[i]],
+                    qvel[l.dof[i]],
+                    l.effort_limit_nm[i],
+                );
+            }
+        }
+        let ctrl = self.data.ctrl_mut();
+        for i in 0..NUM_JOINTS {
+            ctrl[l.ctrl[i]] = tau[i];
+        }
+    }
+
+    /// Advance `n` physics steps, evaluating the motor PD before each.
+    pub fn step(&mut self, n: usize) -> Result<()> {
+        for _ in 0..n {
+            self.apply_motor_pd();
+            self.data.step()?;
+        }
+        Ok(())
+    }
+}
+
+/// Uniform noise added to a reset state, per component (± half-width).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ResetNoise {
+    /// Joint position noise, rad.
+    pub q_rad: f64,
+    /// Joint velocity noise, rad/s.
+    pub dq_rad_s: f64,
+}
+
+/// N worlds over one model, stepped in parallel on a fixed-size thread pool.
+pub struct BatchSim {
+    sim: G1Sim,
+    worlds: Vec<World>,
+    errors: Vec<Option<SimError>>,
+    pool: rayon::ThreadPool,
+    threads: usize,
+}
+
+impl std::fmt::Debug for BatchSim {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BatchSim")
+            .field("worlds", &self.worlds.len())
+            .field("threads", &self.threads)
+            .finish()
+    }
+}
+
+impl BatchSim {
+    /// `n_worlds` worlds at `state`, on a pool of `n_threads` threads.
+    pub fn new(
+        sim: &G1Sim,
+        n_worlds: usize,
+        n_threads: usize,
+        state: &RobotState,
+    ) -> Result<BatchSim> {
+        if n_worlds == 0 || n_threads == 0 {
+            return Err(SimError::Invalid(format!(
+                "need at least one world and one thread (got {n_worlds} worlds, {n_threads} threads)"
+            )));
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n_threads)
+            .thread_name(|i| format!("tracc-sim-{i}"))
+            .build()
+            .map_err(|e| {
+                SimError::Invalid(format!("cannot start {n_threads} simulation threads: {e}"))
+            })?;
+        let worlds = (0..n_worlds)
+            .map(|_| sim.world(state))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(BatchSim {
+            sim: sim.clone(),
+            errors: vec![None; n_worlds],
+            worlds,
+            pool,
+            threads: n_threads,
+        })
+    }
+
+    /// The scene all worlds share.
+    pub fn sim(&self) -> &G1Sim {
+        &self.sim
+    }
+    /// Number of worlds.
+    pub fn len(&self) -> usize {
+        self.worlds.len()
+    }
+    /// Whether there are no worlds (never true for a constructed batch).
+    pub fn is_empty(&self) -> bool {
+        self.worlds.is_empty()
+    }
+    /// Threads in the pool.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+    /// All worlds.
+    pub fn worlds(&self) -> &[World] {
+        &self.worlds
+    }
+    /// All worlds, mutably (to set commands between steps).
+    pub fn worlds_mut(&mut self) -> &mut [World] {
+        &mut self.worlds
+    }
+    /// One world.
+    pub fn world(&self, i: usize) -> Option<&World> {
+        self.worlds.get(i)
+    }
+    /// One world, mutably.
+    pub fn world_mut(&mut self, i: usize) -> Option<&mut World> {
+        self.worlds.get_mut(i)
+    }
+
+    /// Advance every world by `n` physics steps in parallel. If worlds fail, the error of the
+    /// lowest-index one is returned (the others still advanced); a failed world stays poisoned
+    /// until it is reset.
+    pub fn step(&mut self, n: usize) -> Result<()> {
+        let (worlds, errors) = (&mut self.worlds, &mut self.errors);
+        self.pool.install(|| {
+            worlds
+                .par_iter_mut()
+                .zip(errors.par_iter_mut())
+                .for_each(|(w, e)| *e = w.step(n).err());
+        });
+        match self.errors.iter().position(Option::is_some) {
+            None => Ok(()),
+            Some(world) => {
+                let source = self.errors[world]
+                    .take()
+                    .map(Box::new)
+                    .unwrap_or_else(|| Box::new(SimError::Invalid("unknown world error".into())));
+                Err(SimError::World { world, source })
+            }
+        }
+    }
+
+    /// Advance one control period (8 physics steps at 240 Hz = 1/30 s).
+    pub fn step_control(&mut self) -> Result<()> {
+        self.step(g1_model::DECIMATION)
+    }
+
+    /// Reset world `i` to a state.
+    pub fn reset(&mut self, i: usize, state: &RobotState) -> Result<()> {
+        let n = self.worlds.len();
+        self.worlds
+            .get_mut(i)
+            .ok_or_else(|| SimError::Invalid(format!("world {i} out of range ({n} worlds)")))?
+            .reset(state)
+    }
+
+    /// Reset every world to `state` plus uniform joint noise. World `i` draws its noise from a
+    /// generator seeded by `(seed, i)` alone, so the result does not depend on thread count.
+    pub fn reset_all_with_noise(
+        &mut self,
+        state: &RobotState,
+        noise: ResetNoise,
+        seed: u64,
+    ) -> Result<()> {
+        for (i, w) in self.worlds.iter_mut().enumerate() {
+            let mut rng = world_rng(seed, i);
+            let mut s = *state;
+            for ((q, dq), spec) in s.q_rad.iter_mut().zip(&mut s.dq_rad_s).zip(&JOINTS) {
+                *q = spec.clamp_q(*q + noise.q_rad * rng.random_range(-1.0..=1.0));
+                *dq += noise.dq_rad_s * rng.random_range(-1.0..=1.0);
+            }
+            w.reset(&s)?;
+        }
+        Ok(())
+    }
+}
+
+/// The random generator of world `i` under `seed` (independent streams per world).
+pub fn world_rng(seed: u64, i: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(i as u64);
+    rng
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use g1_model::mjcf::Task;
+    use g1_model::pose::DEFAULT_STANDING;
+
+    #[test]
+    fn state_round_trips_through_a_world() {
+        let sim = G1Sim::from_scene(&Scene::default_for(Task::Flat), &RobotOptions::default())
+            .expect("scene");
+        let mut s = RobotState::at_rest(&DEFAULT_STANDING);
+        s.q_rad[3] = 0.4;
+        s.dq_rad_s[5] = 0.1;
+        s.pelvis_ang_vel_in_body_rad_s = [0.1, -0.2, 0.3];
+        let w = sim.world(&s).expect("world");
+        assert_eq!(w.state(), s);
+        assert_eq!(w.command()[3].q_target_rad, 0.4);
+    }
+
+    #[test]
+    fn nan_state_is_refused_by_name() {
+        let sim = G1Sim::from_scene(&Scene::Flat, &RobotOptions::default()).expect("scene");
+        let mut s = RobotState::at_rest(&DEFAULT_STANDING);
+        s.dq_rad_s[7] = f64::NAN;
+        let e = sim.world(&s).unwrap_err();
+        assert_eq!(
+            e,
+            SimError::NonFinite {
+                field: "dq_rad_s",
+                index: 7
+            }
+        );
+    }
+
+    #[test]
+    fn pd_torques_reach_ctrl_clamped() {
+        let sim = G1Sim::from_scene(&Scene::Flat, &RobotOptions::default()).expect("scene");
+        let mut w = sim
+            .world(&RobotState::at_rest(&DEFAULT_STANDING))
+            .expect("world");
+        let mut cmd = *w.command();
+        cmd[0].q_target_rad += 100.0; // far beyond: saturates
+        cmd[1].tau_ff_nm = 1.5;
+        w.set_command(&cmd);
+        w.apply_motor_pd();
+        let l = sim.layout();
+        assert_eq!(w.data().ctrl()[l.ctrl[0]], JOINTS[0].effort_limit_nm);
+        assert_eq!(w.data().ctrl()[l.ctrl[1]], 1.5);
+    }
+
+    #[test]
+    fn rng_streams_differ_per_world() {
+        let a: u64 = world_rng(7, 0).random();
+        let b: u64 = world_rng(7, 1).random();
+        let c: u64 = world_rng(7, 0).random();
+        assert_ne!(a, b);
+        assert_eq!(a, c);
+    }
+}
+
+/// What happened while a world held a pose under PD ([`stand_trial`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StandReport {
+    /// Simulated time, s.
+    pub duration_s: f64,
+    /// Pelvis height at the start, m.
+    pub start_height_m: f64,
+    /// Pelvis height at the end, m.
+    pub end_height_m: f64,
+    /// Largest |pelvis height − start height| over the trial, m.
+    pub max_height_deviation_m: f64,
+    /// Smallest pelvis uprightness over the trial (1 = upright).
+    pub min_uprightness: f64,
+    /// Horizontal pelvis drift from start to end, m.
+    pub horizontal_drift_m: f64,
+    /// Largest |τ| / τ_max commanded over the trial.
+    pub max_torque_fraction: f64,
+    /// Contacts between the robot's soles and anything, at the end.
+    pub sole_contacts_at_end: usize,
+}
+
+/// Hold `state`'s joint positions with `cmd` for `duration_s` of simulated time, sampling the
+/// pelvis after every control period. The world is reset to `state` first.
+pub fn stand_trial(
+    world: &mut World,
+    state: &RobotState,
+    cmd: &[MotorCommand; NUM_JOINTS],
+    duration_s: f64,
+    mut on_control_step: impl FnMut(usize, &RobotState),
+) -> Result<StandReport> {
+    world.reset(state)?;
+    world.set_command(cmd);
+    let start = world.state();
+    let z0 = start.pelvis_in_world_m[2];
+    let steps = (duration_s / g1_model::CONTROL_DT_S).round() as usize;
+    let mut max_dev: f64 = 0.0;
+    let mut min_up: f64 = start.uprightness();
+    let mut max_tau: f64 = 0.0;
+    let layout = Arc::clone(&world.layout);
+    for k in 0..steps {
+        world.step(g1_model::DECIMATION)?;
+        let s = world.state();
+        max_dev = max_dev.max((s.pelvis_in_world_m[2] - z0).abs());
+        min_up = min_up.min(s.uprightness());
+        let ctrl = world.data().ctrl();
+        for i in 0..NUM_JOINTS {
+            max_tau = max_tau.max(ctrl[layout.ctrl[i]].abs() / layout.effort_limit_nm[i]);
+        }
+        on_control_step(k, &s);
+    }
+    let end = world.state();
+    let dx = end.pelvis_in_world_m[0] - start.pelvis_in_world_m[0];
+    let dy = end.pelvis_in_world_m[1] - start.pelvis_in_world_m[1];
+    let model = world.data().model();
+    let sole_bodies = [
+        model.body_id(g1_model::LEFT_FOOT.body)?,
+        model.body_id(g1_model::RIGHT_FOOT.body)?,
+    ];
+    let mut sole_contacts = 0;
+    for c in world.data().contacts() {
+        let c = c?;
+        if c.geom
+            .iter()
+            .any(|&g| model.geom_body(g).is_ok_and(|b| sole_bodies.contains(&b)))
+        {
+            sole_contacts += 1;
+        }
+    }
+    Ok(StandReport {
+        duration_s: steps as f64 * g1_model::CONTROL_DT_S,
+        start_height_m: z0,
+        end_height_m: end.pelvis_in_world_m[2],
+        max_height_deviation_m: max_dev,
+        min_uprightness: min_up,
+        horizontal_drift_m: (dx * dx + dy * dy).sqrt(),
+        max_torque_fraction: max_tau,
+        sole_contacts_at_end: sole_contacts,
+    })
+}

@@ -1,0 +1,178 @@
+//! `trainer`: tracc's pipeline binary.
+//!
+//! - `trainer demo`: the main job on its embedded default (for now: load a task scene and hold
+//!   the G1 standing under PD for 10 s, then report what happened).
+//! - `trainer scene --task T -o scene.xml`: write a task scene's MJCF.
+//! - `trainer bench-sim`: the simulation benchmark (raw `mj_step`, batched worlds, Python peer).
+
+mod bench;
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use g1_model::mjcf::{RobotOptions, Scene, Task};
+use g1_sim::{G1Sim, RobotState};
+
+#[derive(Parser)]
+#[command(
+    name = "trainer",
+    about = "tracc: learn a G1 skill from one failed human video"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// The main job on the embedded default: hold the G1 standing in a task scene.
+    Demo {
+        /// Task scene to load.
+        #[arg(long, default_value = "box-jump")]
+        task: Task,
+        /// Simulated seconds to stand.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Output folder (scene MJCF and a per-control-step CSV trace).
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+    },
+    /// Write the MJCF of a task scene.
+    Scene {
+        /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
+        #[arg(long)]
+        task: Task,
+        /// Output file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Benchmark raw and batched stepping, with the Python `mujoco` package as the peer.
+    BenchSim(bench::Args),
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Cmd::Demo { task, seconds, out } => demo(task, seconds, &out),
+        Cmd::Scene { task, output } => {
+            let xml = Scene::default_for(task).to_mjcf(&RobotOptions::default());
+            // Check it compiles before writing it out.
+            G1Sim::from_model(mujoco::Model::from_xml_str(&xml)?)?;
+            std::fs::write(&output, xml).with_context(|| format!("write {}", output.display()))?;
+            println!("wrote the {task} scene to {}", output.display());
+            Ok(())
+        }
+        Cmd::BenchSim(args) => bench::run(&args),
+    }
+}
+
+fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<()> {
+    use std::fmt::Write as _;
+    let scene = Scene::default_for(task);
+    let robot = RobotOptions::default();
+    let xml = scene.to_mjcf(&robot);
+    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
+    let scene_path = out.join("scene.xml");
+    std::fs::write(&scene_path, &xml).with_context(|| format!("write {}", scene_path.display()))?;
+    let sim = G1Sim::from_model(mujoco::Model::from_xml_str(&xml)?)?;
+    let model = sim.model();
+    let pose = g1_model::pose::DEFAULT_STANDING;
+    let state = RobotState::at_rest(&pose);
+    let cmd = g1_model::motor::stand_hold(&pose.q_rad);
+    let mut world = sim.world(&state)?;
+
+    println!("tracc demo: the G1 standing under PD in the `{task}` scene");
+    println!(
+        "  model   nq {} nv {} nu {} bodies {} geoms {}, mass {:.3} kg, physics {} Hz, control {} Hz",
+        model.nq(),
+        model.nv(),
+        model.nu(),
+        model.nbody(),
+        model.ngeom(),
+        g1_model::total_mass_kg(),
+        (1.0 / model.timestep_s()).round(),
+        (1.0 / g1_model::CONTROL_DT_S).round()
+    );
+    let objects: Vec<&str> = task.objects().iter().map(|(_, n)| *n).collect();
+    println!(
+        "  objects {}",
+        if objects.is_empty() {
+            "(none)".into()
+        } else {
+            objects.join(", ")
+        }
+    );
+    println!(
+        "  pose    `{}` (pelvis at {:.4} m); motor PD with the support chain at {}× the armature-convention stiffness",
+        pose.name,
+        pose.pelvis_in_world_m[2],
+        g1_model::motor::STAND_HOLD_STIFFNESS_SCALE
+    );
+
+    let steps = (seconds / g1_model::CONTROL_DT_S).round() as u64;
+    let bar = indicatif::ProgressBar::new(steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("  {bar:40} {pos}/{len} control steps {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut trace = String::from("t_s,pelvis_z_m,uprightness,pelvis_x_m,pelvis_y_m\n");
+    let wall = std::time::Instant::now();
+    let report = g1_sim::stand_trial(&mut world, &state, &cmd, seconds, |k, s| {
+        let _ = writeln!(
+            trace,
+            "{},{},{},{},{}",
+            (k + 1) as f64 * g1_model::CONTROL_DT_S,
+            s.pelvis_in_world_m[2],
+            s.uprightness(),
+            s.pelvis_in_world_m[0],
+            s.pelvis_in_world_m[1]
+        );
+        bar.inc(1);
+    })?;
+    let wall_s = wall.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let trace_path = out.join("trace.csv");
+    std::fs::write(&trace_path, trace)
+        .with_context(|| format!("write {}", trace_path.display()))?;
+
+    println!(
+        "  result  over {:.2} s simulated in {:.3} s wall ({:.0}× real time):",
+        report.duration_s,
+        wall_s,
+        report.duration_s / wall_s
+    );
+    println!(
+        "          pelvis height {:.4} → {:.4} m, max deviation {:.1} mm",
+        report.start_height_m,
+        report.end_height_m,
+        report.max_height_deviation_m * 1e3
+    );
+    println!(
+        "          min uprightness {:.5}, horizontal drift {:.1} mm, peak torque {:.0}% of limit",
+        report.min_uprightness,
+        report.horizontal_drift_m * 1e3,
+        report.max_torque_fraction * 100.0
+    );
+    println!(
+        "          sole contacts at the end: {}",
+        report.sole_contacts_at_end
+    );
+    let standing = report.max_height_deviation_m < 0.02 && report.min_uprightness > 0.95;
+    println!(
+        "  verdict {}",
+        if standing {
+            "stood for the whole run"
+        } else {
+            "FELL or sagged"
+        }
+    );
+    println!(
+        "  wrote   {} and {}",
+        scene_path.display(),
+        trace_path.display()
+    );
+    if !standing {
+        anyhow::bail!("the robot did not hold its stand");
+    }
+    Ok(())
+}

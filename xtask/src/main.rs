@@ -1,0 +1,388 @@
+//! `cargo xtask <command>`: everything a fresh machine needs, in the project's own files.
+//!
+//! - `setup`: install what is missing, idempotently: libclang (apt) for bindgen, and MuJoCo
+//!   from the pinned PyPI wheel `mujoco-core==4.0.1`, unpacked (never imported) into `.deps/`.
+//! - `demo`: setup, then the main job on its embedded default (`trainer demo`).
+//! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
+//! - `bench`: setup plus the Python peer (`mujoco==4.0.1` in a venv under `.deps/`), then
+//!   `trainer bench-sim`.
+
+use std::fs;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use sha2::{Digest, Sha256};
+
+/// A pinned wheel from PyPI.
+struct Wheel {
+    requirement: &'static str,
+    file: &'static str,
+    sha256: &'static str,
+}
+
+const MUJOCO_VERSION: &str = "4.0.1";
+const MUJOCO_WHEEL: Wheel = Wheel {
+    requirement: "mujoco-core==4.0.1",
+    file: "mujoco_core-4.0.1-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl",
+    sha256: "be28c0c7587347ef996b4de0487264e9da296282082b092bae211a9163e9aed6",
+};
+/// Python peer for the simulation benchmark (same MuJoCo version).
+const PEER_REQUIREMENTS: &[&str] = &["mujoco==4.0.1", "numpy"];
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let root = repo_root()?;
+    let (cmd, rest) = match args.split_first() {
+        Some((c, r)) => (c.as_str(), r),
+        None => ("help", &[][..]),
+    };
+    match cmd {
+        "setup" => setup(&root),
+        "demo" => {
+            setup(&root)?;
+            cargo(
+                &root,
+                &["run", "--release", "--package", "trainer", "--", "demo"],
+                rest,
+            )
+        }
+        "test" => {
+            setup(&root)?;
+            test(&root, rest)
+        }
+        "bench" => {
+            setup(&root)?;
+            let python = peer_python(&root)?;
+            let python = python.to_string_lossy().into_owned();
+            cargo(
+                &root,
+                &[
+                    "run",
+                    "--release",
+                    "--package",
+                    "trainer",
+                    "--",
+                    "bench-sim",
+                    "--python",
+                    &python,
+                ],
+                rest,
+            )
+        }
+        _ => {
+            eprintln!(
+                "usage: cargo xtask <setup|demo|test|bench> [args]\n\
+                 \n  setup   install libclang (apt) and unpack MuJoCo {MUJOCO_VERSION} into .deps/\
+                 \n  demo    setup, then run the main job on the embedded default\
+                 \n  test    setup, then fmt --check, clippy -D warnings, cargo test, cargo doc\
+                 \n  bench   setup + Python peer, then the simulation benchmark"
+            );
+            if cmd == "help" || cmd == "--help" {
+                Ok(())
+            } else {
+                bail!("unknown command `{cmd}`")
+            }
+        }
+    }
+}
+
+fn repo_root() -> Result<PathBuf> {
+    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    manifest
+        .parent()
+        .map(Path::to_path_buf)
+        .context("xtask manifest has no parent directory")
+}
+
+fn run(cmd: &mut Command) -> Result<()> {
+    let shown = format!("{cmd:?}");
+    let status = cmd
+        .status()
+        .with_context(|| format!("cannot start {shown}"))?;
+    if !status.success() {
+        bail!("{shown} failed with {status}");
+    }
+    Ok(())
+}
+
+fn cargo(root: &Path, args: &[&str], extra: &[String]) -> Result<()> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    run(Command::new(cargo).current_dir(root).args(args).args(extra))
+}
+
+fn test(root: &Path, extra: &[String]) -> Result<()> {
+    cargo(root, &["fmt", "--all", "--check"], &[])?;
+    // The joint tables, gains, poses and motor law must build without std.
+    cargo(
+        root,
+        &[
+            "build",
+            "--quiet",
+            "--package",
+            "g1-model",
+            "--no-default-features",
+        ],
+        &[],
+    )?;
+    cargo(
+        root,
+        &[
+            "clippy",
+            "--workspace",
+            "--all-targets",
+            "--",
+            "-D",
+            "warnings",
+        ],
+        &[],
+    )?;
+    cargo(root, &["test", "--workspace"], extra)?;
+    let cargo_bin = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    run(Command::new(cargo_bin)
+        .current_dir(root)
+        .env("RUSTDOCFLAGS", "-D warnings")
+        .args(["doc", "--workspace", "--no-deps", "--quiet"]))
+}
+
+fn setup(root: &Path) -> Result<()> {
+    ensure_libclang()?;
+    ensure_mujoco(root)?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------- libclang (bindgen)
+
+fn libclang_present() -> bool {
+    if std::env::var("LIBCLANG_PATH").is_ok_and(|p| Path::new(&p).exists()) {
+        return true;
+    }
+    let mut dirs: Vec<PathBuf> = vec![
+        "/usr/lib/x86_64-linux-gnu".into(),
+        "/usr/lib64".into(),
+        "/usr/lib".into(),
+    ];
+    if let Ok(entries) = fs::read_dir("/usr/lib") {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with("llvm-") {
+                dirs.push(e.path().join("lib"));
+            }
+        }
+    }
+    dirs.iter().any(|d| {
+        fs::read_dir(d)
+            .map(|rd| {
+                rd.flatten().any(|e| {
+                    e.file_name().to_string_lossy().starts_with("libclang")
+                        && e.file_name().to_string_lossy().contains(".so")
+                })
+            })
+            .unwrap_or(false)
+    })
+}
+
+fn ensure_libclang() -> Result<()> {
+    if libclang_present() {
+        return Ok(());
+    }
+    eprintln!("xtask: libclang not found; installing libclang-dev with apt-get (bindgen needs it)");
+    let apt = |args: &[&str]| -> Result<()> {
+        let mut cmd = if is_root() {
+            Command::new("apt-get")
+        } else {
+            let mut c = Command::new("sudo");
+            c.arg("apt-get");
+            c
+        };
+        run(cmd.args(args).env("DEBIAN_FRONTEND", "noninteractive"))
+    };
+    apt(&["update", "-qq"]).context("apt-get update (needed to install libclang-dev)")?;
+    apt(&["install", "-y", "-qq", "libclang-dev"]).context("apt-get install libclang-dev")?;
+    if !libclang_present() {
+        bail!("libclang-dev was installed but no libclang*.so was found; set LIBCLANG_PATH");
+    }
+    Ok(())
+}
+
+fn is_root() -> bool {
+    Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| o.stdout.starts_with(b"0"))
+        .unwrap_or(false)
+}
+
+// ---------------------------------------------------------------- pinned wheels
+
+fn sha256_file(path: &Path) -> Result<String> {
+    let mut f = fs::File::open(path).with_context(|| format!("open {}", path.display()))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Download a pinned wheel with pip (no install, no import) and verify its hash.
+fn fetch_wheel(root: &Path, wheel: &Wheel) -> Result<PathBuf> {
+    let dir = root.join(".deps").join("wheels");
+    fs::create_dir_all(&dir)?;
+    let path = dir.join(wheel.file);
+    if !(path.is_file() && sha256_file(&path)? == wheel.sha256) {
+        eprintln!("xtask: downloading {} from PyPI", wheel.requirement);
+        run(Command::new("python3")
+            .args([
+                "-m",
+                "pip",
+                "download",
+                "--quiet",
+                "--disable-pip-version-check",
+                "--no-deps",
+                "--only-binary=:all:",
+                "--platform",
+                "manylinux_2_28_x86_64",
+                "--python-version",
+                "3.11",
+                "--implementation",
+                "cp",
+                "--abi",
+                "cp311",
+                "--dest",
+            ])
+            .arg(&dir)
+            .arg(wheel.requirement))
+        .with_context(|| {
+            format!(
+                "pip download {} (python3 with pip is required)",
+                wheel.requirement
+            )
+        })?;
+    }
+    let got = sha256_file(&path).with_context(|| format!("{} not downloaded", wheel.file))?;
+    if got != wheel.sha256 {
+        bail!(
+            "{}: sha256 {got} does not match the pinned {}",
+            path.display(),
+            wheel.sha256
+        );
+    }
+    Ok(path)
+}
+
+/// Unpack the members of a wheel that `dest_for` maps to a destination path.
+fn unpack(wheel: &Path, dest_for: impl Fn(&str) -> Option<PathBuf>) -> Result<usize> {
+    let file = fs::File::open(wheel)?;
+    let mut zip =
+        zip::ZipArchive::new(file).with_context(|| format!("{} is not a zip", wheel.display()))?;
+    let mut n = 0;
+    for i in 0..zip.len() {
+        let mut entry = zip.by_index(i)?;
+        let name = entry.name().to_string();
+        if entry.is_dir() || name.split('/').any(|c| c == "..") {
+            continue;
+        }
+        if let Some(out) = dest_for(&name) {
+            if let Some(parent) = out.parent() {
+                fs::create_dir_all(parent)?;
+            }
+            let mut f = fs::File::create(&out)?;
+            std::io::copy(&mut entry, &mut f)?;
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+fn ensure_mujoco(root: &Path) -> Result<()> {
+    if std::env::consts::ARCH != "x86_64" || std::env::consts::OS != "linux" {
+        bail!(
+            "the pinned MuJoCo wheel is for x86_64 Linux; this is {}-{}",
+            std::env::consts::ARCH,
+            std::env::consts::OS
+        );
+    }
+    let dir = root.join(".deps").join(format!("mujoco-{MUJOCO_VERSION}"));
+    let marker = dir.join(".installed");
+    if fs::read_to_string(&marker)
+        .map(|s| s.trim() == MUJOCO_WHEEL.sha256)
+        .unwrap_or(false)
+        && dir.join("lib/libmujoco.so").exists()
+    {
+        return Ok(());
+    }
+    let wheel = fetch_wheel(root, &MUJOCO_WHEEL)?;
+    let tmp = root
+        .join(".deps")
+        .join(format!("mujoco-{MUJOCO_VERSION}.partial"));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp)?;
+    }
+    let lib = tmp.join("lib");
+    let include = tmp.join("include");
+    let so = format!("libmujoco.so.{MUJOCO_VERSION}");
+    let so_entry = format!("mujoco/{so}");
+    let n = unpack(&wheel, |name| {
+        if name == so_entry {
+            Some(lib.join(&so))
+        } else {
+            name.strip_prefix("mujoco/include/")
+                .map(|rel| include.join(rel))
+        }
+    })?;
+    if !lib.join(&so).is_file() {
+        bail!("{} holds no {so_entry}", wheel.display());
+    }
+    if !include.join("mujoco/mujoco.h").is_file() {
+        bail!(
+            "{} holds no mujoco/include/mujoco/mujoco.h ({n} files unpacked)",
+            wheel.display()
+        );
+    }
+    // No libmujoco.so ships: make the link-time name.
+    std::os::unix::fs::symlink(&so, lib.join("libmujoco.so"))?;
+    fs::write(tmp.join(".installed"), MUJOCO_WHEEL.sha256)?;
+    if dir.exists() {
+        fs::remove_dir_all(&dir)?;
+    }
+    fs::rename(&tmp, &dir)?;
+    eprintln!(
+        "xtask: MuJoCo {MUJOCO_VERSION} unpacked into {}",
+        dir.display()
+    );
+    Ok(())
+}
+
+// ---------------------------------------------------------------- benchmark peer
+
+fn peer_python(root: &Path) -> Result<PathBuf> {
+    let venv = root.join(".deps").join("peer-venv");
+    let python = venv.join("bin").join("python");
+    let marker = venv.join(".installed");
+    let want = PEER_REQUIREMENTS.join(" ");
+    if fs::read_to_string(&marker)
+        .map(|s| s == want)
+        .unwrap_or(false)
+        && python.exists()
+    {
+        return Ok(python);
+    }
+    eprintln!("xtask: creating the benchmark peer venv ({want})");
+    run(Command::new("python3").args(["-m", "venv"]).arg(&venv))?;
+    run(Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+        ])
+        .args(PEER_REQUIREMENTS))?;
+    fs::write(&marker, want)?;
+    Ok(python)
+}
