@@ -18,6 +18,14 @@ fn random_commands(seed: u64, world: usize) -> [MotorCommand; NUM_JOINTS] {
     hold(&q)
 }
 
+/// The bits of a world's state vectors, in order.
+fn bits(vectors: &[&[f64]]) -> Vec<u64> {
+    vectors
+        .iter()
+        .flat_map(|v| v.iter().map(|x| x.to_bits()))
+        .collect()
+}
+
 fn run(threads: usize) -> Vec<u64> {
     let sim = G1Sim::from_scene(
         &Scene::default_for(Task::Football),
@@ -46,18 +54,12 @@ fn run(threads: usize) -> Vec<u64> {
             w.set_command(&random_commands(1000 + k, i));
         }
     }
-    let mut bits = Vec::new();
+    let mut out = Vec::new();
     for w in batch.worlds() {
         let d = w.data();
-        bits.extend(
-            d.qpos()
-                .iter()
-                .chain(d.qvel())
-                .chain(d.ctrl())
-                .map(|x| x.to_bits()),
-        );
+        out.extend(bits(&[d.qpos(), d.qvel(), d.ctrl()]));
     }
-    bits
+    out
 }
 
 #[test]
@@ -84,13 +86,7 @@ fn save_and_restore_reproduces_the_next_100_steps_exactly() {
         for _ in 0..100 {
             w.step(1).expect("step");
             let d = w.data();
-            out.extend(
-                d.qpos()
-                    .iter()
-                    .chain(d.qvel())
-                    .chain(d.qacc())
-                    .map(|x| x.to_bits()),
-            );
+            out.extend(bits(&[d.qpos(), d.qvel(), d.qacc()]));
         }
         out
     };

@@ -91,13 +91,22 @@ fn keyframe_heights_put_the_soles_on_the_floor() {
     }
 }
 
-#[test]
-fn stands_under_pd_for_10_s() {
+/// Hold the default standing pose with the commands `gains` makes from its joint angles.
+fn stand(
+    gains: fn(
+        &[f64; g1_model::NUM_JOINTS],
+    ) -> [g1_model::motor::MotorCommand; g1_model::NUM_JOINTS],
+    seconds: f64,
+) -> g1_sim::StandReport {
     let sim = flat();
     let state = RobotState::at_rest(&DEFAULT_STANDING);
     let mut w = sim.world(&state).expect("world");
-    let cmd = g1_model::motor::stand_hold(&state.q_rad);
-    let r = g1_sim::stand_trial(&mut w, &state, &cmd, 10.0, |_, _| {}).expect("trial");
+    g1_sim::stand_trial(&mut w, &state, &gains(&state.q_rad), seconds, |_, _| {}).expect("trial")
+}
+
+#[test]
+fn stands_under_pd_for_10_s() {
+    let r = stand(g1_model::motor::stand_hold, 10.0);
     assert_eq!(r.duration_s, 10.0);
     assert!(r.max_height_deviation_m < 0.02, "{r:?}");
     assert!(r.min_uprightness > 0.99, "{r:?}");
@@ -107,11 +116,7 @@ fn stands_under_pd_for_10_s() {
 #[test]
 fn convention_gains_alone_do_not_hold_a_stand() {
     // Documents why the stand hold stiffens the support chain (see g1_model::motor).
-    let sim = flat();
-    let state = RobotState::at_rest(&DEFAULT_STANDING);
-    let mut w = sim.world(&state).expect("world");
-    let cmd = g1_model::motor::hold(&state.q_rad);
-    let r = g1_sim::stand_trial(&mut w, &state, &cmd, 3.0, |_, _| {}).expect("trial");
+    let r = stand(g1_model::motor::hold, 3.0);
     assert!(r.max_height_deviation_m > 0.1, "{r:?}");
 }
 

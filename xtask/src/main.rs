@@ -138,12 +138,57 @@ fn test(root: &Path, extra: &[String]) -> Result<()> {
         ],
         &[],
     )?;
-    cargo(root, &["test", "--workspace"], extra)?;
+    let (passed, failed, ignored) = cargo_test(root, extra)?;
     let cargo_bin = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     run(Command::new(cargo_bin)
         .current_dir(root)
         .env("RUSTDOCFLAGS", "-D warnings")
-        .args(["doc", "--workspace", "--no-deps", "--quiet"]))
+        .args(["doc", "--workspace", "--no-deps", "--quiet"]))?;
+    // One closing line for the whole suite (cargo's last line is that of its last test binary).
+    println!("tracc: {passed} passed, {failed} failed, {ignored} skipped");
+    Ok(())
+}
+
+/// `cargo test --workspace`, echoing its output and adding up its `test result:` lines.
+fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64)> {
+    use std::io::BufRead;
+    let cargo_bin = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut child = Command::new(cargo_bin)
+        .current_dir(root)
+        .args(["test", "--workspace"])
+        .args(extra)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .context("cannot start cargo test")?;
+    let (mut passed, mut failed, mut ignored) = (0, 0, 0);
+    if let Some(out) = child.stdout.take() {
+        for line in std::io::BufReader::new(out).lines() {
+            let line = line?;
+            println!("{line}");
+            if let Some(rest) = line.strip_prefix("test result: ") {
+                let count = |word: &str| -> u64 {
+                    rest.split(';')
+                        .find_map(|part| {
+                            part.trim()
+                                .trim_start_matches("ok. ")
+                                .trim_start_matches("FAILED. ")
+                                .strip_suffix(word)
+                        })
+                        .and_then(|n| n.trim().parse().ok())
+                        .unwrap_or(0)
+                };
+                passed += count(" passed");
+                failed += count(" failed");
+                ignored += count(" ignored");
+            }
+        }
+    }
+    let status = child.wait()?;
+    if !status.success() {
+        println!("tracc: {passed} passed, {failed} failed, {ignored} skipped");
+        bail!("cargo test failed with {status}");
+    }
+    Ok((passed, failed, ignored))
 }
 
 fn setup(root: &Path) -> Result<()> {
