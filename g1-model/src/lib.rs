@@ -28,10 +28,12 @@
 mod tables;
 pub use tables::{BODIES, COLLIDERS, JOINTS, JointId};
 
+pub mod contract;
 #[cfg(feature = "std")]
 pub mod mjcf;
 pub mod motor;
 pub mod pose;
+pub mod task;
 
 /// Number of actuated joints (motors).
 pub const NUM_JOINTS: usize = 29;

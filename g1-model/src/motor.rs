@@ -68,29 +68,12 @@ pub const SUPPORT_CHAIN: core::ops::Range<usize> = 0..15;
 /// [`STAND_HOLD_STIFFNESS_SCALE`] and kd by its square root (same damping ratio).
 pub fn stand_hold(q_rad: &[f64; NUM_JOINTS]) -> [MotorCommand; NUM_JOINTS] {
     let mut cmd = hold(q_rad);
-    let kd_scale = libm_sqrt(STAND_HOLD_STIFFNESS_SCALE);
+    let kd_scale = libm::sqrt(STAND_HOLD_STIFFNESS_SCALE);
     for c in &mut cmd[SUPPORT_CHAIN] {
         c.kp *= STAND_HOLD_STIFFNESS_SCALE;
         c.kd *= kd_scale;
     }
     cmd
-}
-
-/// √x by Newton's iteration (no_std has no `f64::sqrt`); exact to the last bit for x > 0 after
-/// convergence, used only on constants.
-fn libm_sqrt(x: f64) -> f64 {
-    if x <= 0.0 {
-        return 0.0;
-    }
-    let mut r = if x > 1.0 { x } else { 1.0 };
-    for _ in 0..64 {
-        let next = 0.5 * (r + x / r);
-        if next == r {
-            break;
-        }
-        r = next;
-    }
-    r
 }
 
 /// A damping command (kp = 0, kd given, no feed-forward): the safe state of the motors.
@@ -137,7 +120,6 @@ mod tests {
         assert_eq!(s[0].kp, JOINTS[0].kp() * STAND_HOLD_STIFFNESS_SCALE);
         assert!((s[3].kd - JOINTS[3].kd() * 10f64.sqrt()).abs() < 1e-12);
         assert_eq!(s[20], h[20]);
-        assert!((libm_sqrt(2.0) - 2f64.sqrt()).abs() < 1e-15);
         assert!(damping(3.0).iter().all(|c| c.kp == 0.0 && c.kd == 3.0));
     }
 }

@@ -49,6 +49,21 @@ enum Cmd {
     },
     /// Benchmark raw and batched stepping, with the Python `mujoco` package as the peer.
     BenchSim(bench::Args),
+    /// Write a freshly initialised policy checkpoint (the method's network) for a task.
+    Init {
+        /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
+        #[arg(long)]
+        task: Task,
+        /// Output checkpoint (safetensors).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Seed of the initial weights.
+        #[arg(long, default_value_t = 0)]
+        seed: i64,
+        /// Point-of-no-return window `MIN,MAX` in seconds, if the task spec gives one.
+        #[arg(long, value_name = "MIN,MAX")]
+        ponr_window: Option<String>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -63,6 +78,31 @@ fn main() -> Result<()> {
             Ok(())
         }
         Cmd::BenchSim(args) => bench::run(&args),
+        Cmd::Init {
+            task,
+            output,
+            seed,
+            ponr_window,
+        } => {
+            let mut policy =
+                trainer::policy::Policy::new(policy_export::PolicyConfig::paper(task), seed)?;
+            if let Some(w) = ponr_window {
+                let (a, b) = w
+                    .split_once(',')
+                    .and_then(|(a, b)| {
+                        Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?))
+                    })
+                    .with_context(|| format!("--ponr-window `{w}` is not MIN,MAX in seconds"))?;
+                anyhow::ensure!(a <= b, "--ponr-window: MIN {a} exceeds MAX {b}");
+                policy.ponr_window_s = Some((a, b));
+            }
+            policy.save(&output)?;
+            println!(
+                "wrote a freshly initialised {task} policy (seed {seed}) to {}",
+                output.display()
+            );
+            Ok(())
+        }
     }
 }
 

@@ -22,6 +22,6 @@ fn scene_command_writes_a_loadable_scene_without_ld_library_path() {
         .output()
         .expect("run trainer");
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown task `moonwalk`"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("invalid value 'moonwalk'"));
     let _ = std::fs::remove_dir_all(&dir);
 }

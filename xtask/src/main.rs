@@ -1,7 +1,9 @@
 //! `cargo xtask <command>`: everything a fresh machine needs, in the project's own files.
 //!
-//! - `setup`: install what is missing, idempotently: libclang (apt) for bindgen, and MuJoCo
-//!   from the pinned PyPI wheel `mujoco-core==4.0.1`, unpacked (never imported) into `.deps/`.
+//! - `setup`: install what is missing, idempotently: libclang (apt) for bindgen, and from
+//!   sha256-pinned PyPI wheels, unpacked (never imported) into `.deps/`: MuJoCo
+//!   (`mujoco-core==4.0.1`), ONNX Runtime (`onnxruntime==1.31.1`) and the CPU part of libtorch
+//!   (`torch==2.13.0` plus the two small CUDA runtime libraries `libtorch_cpu` links).
 //! - `demo`: setup, then the main job on its embedded default (`trainer demo`).
 //! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
 //! - `bench`: setup plus the Python peer (`mujoco==4.0.1` in a venv under `.deps/`), then
@@ -23,11 +25,102 @@ struct Wheel {
 }
 
 const MUJOCO_VERSION: &str = "4.0.1";
-const MUJOCO_WHEEL: Wheel = Wheel {
-    requirement: "mujoco-core==4.0.1",
-    file: "mujoco_core-4.0.1-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl",
-    sha256: "be28c0c7587347ef996b4de0487264e9da296282082b092bae211a9163e9aed6",
+
+/// A native library unpacked from pinned wheels into `.deps/<folder>`.
+struct Dep {
+    /// Folder under `.deps/`.
+    folder: &'static str,
+    /// What it is, for messages.
+    what: &'static str,
+    wheels: &'static [Wheel],
+    /// (wheel index, member, destination under the folder). A member ending in `/` is a prefix
+    /// whose files go below the destination folder; any other member is one file.
+    members: &'static [(usize, &'static str, &'static str)],
+    /// (link under the folder, its target) symlinks to make.
+    symlinks: &'static [(&'static str, &'static str)],
+    /// (file under the folder, contents) to write.
+    files: &'static [(&'static str, &'static str)],
+}
+
+const MUJOCO: Dep = Dep {
+    folder: "mujoco-4.0.1",
+    what: "MuJoCo 4.0.1",
+    wheels: &[Wheel {
+        requirement: "mujoco-core==4.0.1",
+        file: "mujoco_core-4.0.1-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl",
+        sha256: "be28c0c7587347ef996b4de0487264e9da296282082b092bae211a9163e9aed6",
+    }],
+    members: &[
+        (0, "mujoco/include/", "include"),
+        (0, "mujoco/libmujoco.so.4.0.1", "lib/libmujoco.so.4.0.1"),
+    ],
+    // No libmujoco.so ships: make the link-time name.
+    symlinks: &[("lib/libmujoco.so", "libmujoco.so.4.0.1")],
+    files: &[],
 };
+
+const ONNXRUNTIME: Dep = Dep {
+    folder: "onnxruntime-1.31.1",
+    what: "ONNX Runtime 1.31.1",
+    wheels: &[Wheel {
+        requirement: "onnxruntime==1.31.1",
+        file: "onnxruntime-1.31.1-cp311-cp311-manylinux_2_28_x86_64.whl",
+        sha256: "5752bd508126ae7c49894d3b9d2e83f0c3d487319246d04c444b393308d7ad7f",
+    }],
+    members: &[
+        (
+            0,
+            "onnxruntime/capi/libonnxruntime.so.1.31.1",
+            "lib/libonnxruntime.so.1.31.1",
+        ),
+        (
+            0,
+            "onnxruntime/capi/libonnxruntime_providers_shared.so",
+            "lib/libonnxruntime_providers_shared.so",
+        ),
+    ],
+    symlinks: &[
+        ("lib/libonnxruntime.so", "libonnxruntime.so.1.31.1"),
+        ("lib/libonnxruntime.so.1", "libonnxruntime.so.1.31.1"),
+    ],
+    files: &[],
+};
+
+const LIBTORCH: Dep = Dep {
+    folder: "libtorch-2.13.0",
+    what: "libtorch 2.13.0 (CPU)",
+    wheels: &[
+        Wheel {
+            requirement: "torch==2.13.0",
+            file: "torch-2.13.0-cp311-cp311-manylinux_2_28_x86_64.whl",
+            sha256: "60fcdcb2f3876e21146cb4524ef06397d727ca9ad5f020818547e25075fe3cb7",
+        },
+        Wheel {
+            requirement: "nvidia-cuda-runtime==13.0.96",
+            file: "nvidia_cuda_runtime-13.0.96-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+            sha256: "7f82250d7782aa23b6cfe765ecc7db554bd3c2870c43f3d1821f1d18aebf0548",
+        },
+        Wheel {
+            requirement: "nvidia-cuda-cupti==13.0.85",
+            file: "nvidia_cuda_cupti-13.0.85-py3-none-manylinux_2_25_x86_64.whl",
+            sha256: "4eb01c08e859bf924d222250d2e8f8b8ff6d3db4721288cf35d14252a4d933c8",
+        },
+    ],
+    members: &[
+        (0, "torch/include/", "include"),
+        (0, "torch/lib/libtorch_cpu.so", "lib/libtorch_cpu.so"),
+        (0, "torch/lib/libtorch.so", "lib/libtorch.so"),
+        (0, "torch/lib/libc10.so", "lib/libc10.so"),
+        (0, "torch/lib/libgomp.so.1", "lib/libgomp.so.1"),
+        // libtorch_cpu links these even on CPU-only use.
+        (1, "nvidia/cu13/lib/libcudart.so.13", "lib/libcudart.so.13"),
+        (2, "nvidia/cu13/lib/libcupti.so.13", "lib/libcupti.so.13"),
+    ],
+    symlinks: &[],
+    // torch-sys checks this file against the version it was written for.
+    files: &[("build-version", "2.13.0\n")],
+};
+
 /// Python peer for the simulation benchmark (same MuJoCo version).
 const PEER_REQUIREMENTS: &[&str] = &["mujoco==4.0.1", "numpy"];
 
@@ -74,7 +167,7 @@ fn main() -> Result<()> {
         _ => {
             eprintln!(
                 "usage: cargo xtask <setup|demo|test|bench> [args]\n\
-                 \n  setup   install libclang (apt) and unpack MuJoCo {MUJOCO_VERSION} into .deps/\
+                 \n  setup   install libclang (apt); unpack MuJoCo {MUJOCO_VERSION}, ONNX Runtime, libtorch into .deps/\
                  \n  demo    setup, then run the main job on the embedded default\
                  \n  test    setup, then fmt --check, clippy -D warnings, cargo test, cargo doc\
                  \n  bench   setup + Python peer, then the simulation benchmark"
@@ -193,7 +286,9 @@ fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64)> {
 
 fn setup(root: &Path) -> Result<()> {
     ensure_libclang()?;
-    ensure_mujoco(root)?;
+    for dep in [&MUJOCO, &ONNXRUNTIME, &LIBTORCH] {
+        ensure_dep(root, dep)?;
+    }
     Ok(())
 }
 
@@ -292,12 +387,18 @@ fn fetch_wheel(root: &Path, wheel: &Wheel) -> Result<PathBuf> {
                 "--only-binary=:all:",
                 "--platform",
                 "manylinux_2_28_x86_64",
+                "--platform",
+                "manylinux_2_25_x86_64",
+                "--platform",
+                "manylinux_2_17_x86_64",
                 "--python-version",
                 "3.11",
                 "--implementation",
                 "cp",
                 "--abi",
                 "cp311",
+                "--abi",
+                "none",
                 "--dest",
             ])
             .arg(&dir)
@@ -344,62 +445,66 @@ fn unpack(wheel: &Path, dest_for: impl Fn(&str) -> Option<PathBuf>) -> Result<us
     Ok(n)
 }
 
-fn ensure_mujoco(root: &Path) -> Result<()> {
+/// Unpack a native dependency into `.deps/<folder>` unless the same pinned wheels already are.
+fn ensure_dep(root: &Path, dep: &Dep) -> Result<()> {
     if std::env::consts::ARCH != "x86_64" || std::env::consts::OS != "linux" {
         bail!(
-            "the pinned MuJoCo wheel is for x86_64 Linux; this is {}-{}",
+            "the pinned {} wheels are for x86_64 Linux; this is {}-{}",
+            dep.what,
             std::env::consts::ARCH,
             std::env::consts::OS
         );
     }
-    let dir = root.join(".deps").join(format!("mujoco-{MUJOCO_VERSION}"));
-    let marker = dir.join(".installed");
-    if fs::read_to_string(&marker)
-        .map(|s| s.trim() == MUJOCO_WHEEL.sha256)
-        .unwrap_or(false)
-        && dir.join("lib/libmujoco.so").exists()
-    {
+    let deps = root.join(".deps");
+    let dir = deps.join(dep.folder);
+    let stamp: String = dep
+        .wheels
+        .iter()
+        .map(|w| format!("{}\n", w.sha256))
+        .collect();
+    if fs::read_to_string(dir.join(".installed")).is_ok_and(|s| s == stamp) {
         return Ok(());
     }
-    let wheel = fetch_wheel(root, &MUJOCO_WHEEL)?;
-    let tmp = root
-        .join(".deps")
-        .join(format!("mujoco-{MUJOCO_VERSION}.partial"));
+    let wheels = dep
+        .wheels
+        .iter()
+        .map(|w| fetch_wheel(root, w))
+        .collect::<Result<Vec<_>>>()?;
+    let tmp = deps.join(format!("{}.partial", dep.folder));
     if tmp.exists() {
         fs::remove_dir_all(&tmp)?;
     }
-    let lib = tmp.join("lib");
-    let include = tmp.join("include");
-    let so = format!("libmujoco.so.{MUJOCO_VERSION}");
-    let so_entry = format!("mujoco/{so}");
-    let n = unpack(&wheel, |name| {
-        if name == so_entry {
-            Some(lib.join(&so))
-        } else {
-            name.strip_prefix("mujoco/include/")
-                .map(|rel| include.join(rel))
+    for (i, wheel) in wheels.iter().enumerate() {
+        let members: Vec<_> = dep.members.iter().filter(|m| m.0 == i).collect();
+        unpack(wheel, |name| {
+            members.iter().find_map(|&&(_, member, dest)| {
+                if let Some(prefix) = member.strip_suffix('/') {
+                    name.strip_prefix(prefix)
+                        .and_then(|rel| rel.strip_prefix('/'))
+                        .map(|rel| tmp.join(dest).join(rel))
+                } else {
+                    (name == member).then(|| tmp.join(dest))
+                }
+            })
+        })?;
+    }
+    for &(_, member, dest) in dep.members {
+        if !tmp.join(dest).exists() {
+            bail!("the {} wheels hold no {member}", dep.what);
         }
-    })?;
-    if !lib.join(&so).is_file() {
-        bail!("{} holds no {so_entry}", wheel.display());
     }
-    if !include.join("mujoco/mujoco.h").is_file() {
-        bail!(
-            "{} holds no mujoco/include/mujoco/mujoco.h ({n} files unpacked)",
-            wheel.display()
-        );
+    for &(link, target) in dep.symlinks {
+        std::os::unix::fs::symlink(target, tmp.join(link))?;
     }
-    // No libmujoco.so ships: make the link-time name.
-    std::os::unix::fs::symlink(&so, lib.join("libmujoco.so"))?;
-    fs::write(tmp.join(".installed"), MUJOCO_WHEEL.sha256)?;
+    for &(file, contents) in dep.files {
+        fs::write(tmp.join(file), contents)?;
+    }
+    fs::write(tmp.join(".installed"), &stamp)?;
     if dir.exists() {
         fs::remove_dir_all(&dir)?;
     }
     fs::rename(&tmp, &dir)?;
-    eprintln!(
-        "xtask: MuJoCo {MUJOCO_VERSION} unpacked into {}",
-        dir.display()
-    );
+    eprintln!("xtask: {} unpacked into {}", dep.what, dir.display());
     Ok(())
 }
 

@@ -1,0 +1,648 @@
+//! The observation and action contract between the trainer and the runtime.
+//!
+//! One `no_std`, allocation-free definition, used by both sides so they cannot drift: the
+//! observation layout (with a versioned descriptor that files are checked against), the
+//! τ-conditioned masking of the reference block, and the action → joint-target mapping.
+//!
+//! ## Observation layout, version [`LAYOUT_VERSION`]
+//! `obs = [proprioception (100) | task (d_task) | reference (18)]`, `f32`, in this order:
+//!
+//! | field | size | frame, units |
+//! |---|---|---|
+//! | `root_pos_in_world_m` | 3 | pelvis origin, world (Z-up), m |
+//! | `root_quat_wxyz` | 4 | pelvis orientation in the world, **wxyz**, sign fixed to w ≥ 0 |
+//! | `root_lin_vel_in_body_m_s` | 3 | pelvis linear velocity, pelvis frame, m/s |
+//! | `root_ang_vel_in_body_rad_s` | 3 | pelvis angular velocity, pelvis frame (IMU gyro), rad/s |
+//! | `q_minus_default_rad` | 29 | joint positions − default standing pose, motor order, rad |
+//! | `dq_rad_s` | 29 | joint velocities, motor order, rad/s |
+//! | `prev_action` | 29 | the previous normalised action |
+//! | task fields | d_task | per task, see [`task_fields`]; positions in the heading frame |
+//! | `ref_active` | 1 | 1 while the reference is followed (t < τ) |
+//! | `ref_phase` | 1 | t / reference duration, clamped to [0, 1] |
+//! | `ref_release_time_s` | 1 | τ, s from episode start |
+//! | `ref_root_offset_in_heading_m` | 3 | reference pelvis − pelvis, heading frame, m |
+//! | `ref_{left,right}_{hand,foot}_offset_in_heading_m` | 4 × 3 | reference − current, heading frame, m |
+//!
+//! The **heading frame** is the pelvis yaw frame: world axes rotated about +Z by the pelvis
+//! heading, origin at the pelvis. The reference block is **zeroed at and after τ** (`t ≥ τ`).
+//!
+//! ## Actions
+//! Normalised joint-position targets `a` (29, motor order):
+//! `q* = clamp(q_default + action_scale ⊙ a, joint range)` ([`action_to_targets`]).
+
+use crate::task::Task;
+use crate::{JOINTS, NUM_JOINTS, pose};
+
+/// Version of the observation layout; bump on any change of fields, order or meaning.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Size of the proprioception block.
+pub const PROPRIO_DIM: usize = 13 + 3 * NUM_JOINTS;
+/// Size of the reference block.
+pub const REFERENCE_DIM: usize = 18;
+/// Number of actions.
+pub const ACTION_DIM: usize = NUM_JOINTS;
+/// Largest task block of any task.
+pub const MAX_TASK_DIM: usize = 10;
+/// Largest observation of any task.
+pub const MAX_OBS_DIM: usize = PROPRIO_DIM + MAX_TASK_DIM + REFERENCE_DIM;
+
+/// Which block a field belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Block {
+    /// Proprioception (always observed).
+    Proprio,
+    /// Task objects, goal and scene state (always observed).
+    Task,
+    /// Reference tracking (zeroed from τ on).
+    Reference,
+}
+
+impl Block {
+    /// Short name used in the descriptor.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Block::Proprio => "proprio",
+            Block::Task => "task",
+            Block::Reference => "reference",
+        }
+    }
+}
+
+/// One named field of the observation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Field {
+    /// Field name (carries frame and units).
+    pub name: &'static str,
+    /// Its block.
+    pub block: Block,
+    /// Number of `f32`s.
+    pub size: usize,
+}
+
+const fn f(name: &'static str, block: Block, size: usize) -> Field {
+    Field { name, block, size }
+}
+
+/// Proprioception fields, in order.
+pub const PROPRIO_FIELDS: [Field; 7] = [
+    f("root_pos_in_world_m", Block::Proprio, 3),
+    f("root_quat_wxyz", Block::Proprio, 4),
+    f("root_lin_vel_in_body_m_s", Block::Proprio, 3),
+    f("root_ang_vel_in_body_rad_s", Block::Proprio, 3),
+    f("q_minus_default_rad", Block::Proprio, NUM_JOINTS),
+    f("dq_rad_s", Block::Proprio, NUM_JOINTS),
+    f("prev_action", Block::Proprio, NUM_JOINTS),
+];
+
+/// Reference fields, in order.
+pub const REFERENCE_FIELDS: [Field; 8] = [
+    f("ref_active", Block::Reference, 1),
+    f("ref_phase", Block::Reference, 1),
+    f("ref_release_time_s", Block::Reference, 1),
+    f("ref_root_offset_in_heading_m", Block::Reference, 3),
+    f("ref_left_hand_offset_in_heading_m", Block::Reference, 3),
+    f("ref_right_hand_offset_in_heading_m", Block::Reference, 3),
+    f("ref_left_foot_offset_in_heading_m", Block::Reference, 3),
+    f("ref_right_foot_offset_in_heading_m", Block::Reference, 3),
+];
+
+/// A task-block field as a promotable constant expression.
+macro_rules! task_field {
+    ($name:literal, $size:literal) => {
+        Field {
+            name: $name,
+            block: Block::Task,
+            size: $size,
+        }
+    };
+}
+
+/// Task fields of a task, in order. Positions are relative to the pelvis in the heading frame;
+/// latched flags are 0/1 and stay 1 once set within an episode.
+pub const fn task_fields(task: Task) -> &'static [Field] {
+    match task {
+        Task::Flat => &[task_field!("task_none", 1)],
+        Task::KickTarget => &[
+            task_field!("pad_center_in_heading_m", 3),
+            task_field!("pad_half_size_m", 3),
+            task_field!("strike_latched", 1),
+        ],
+        Task::Football => &[
+            task_field!("ball_pos_in_heading_m", 3),
+            task_field!("ball_vel_in_heading_m_s", 3),
+            task_field!("goal_center_in_heading_m", 3),
+            task_field!("ball_contact_latched", 1),
+        ],
+        Task::Backflip => &[
+            task_field!("landing_center_in_heading_m", 3),
+            task_field!("landing_half_size_m", 2),
+            task_field!("inversion_latched", 1),
+        ],
+        Task::BoxJump => &[
+            task_field!("box_top_center_in_heading_m", 3),
+            task_field!("box_half_size_m", 3),
+        ],
+        Task::Handstand => &[
+            task_field!("patch_center_in_heading_m", 3),
+            task_field!("patch_half_size_m", 2),
+            task_field!("bilateral_palm_contact_latched", 1),
+        ],
+        Task::LogWalk => &[
+            task_field!("log_start_in_heading_m", 3),
+            task_field!("log_end_in_heading_m", 3),
+            task_field!("log_radius_m", 1),
+        ],
+    }
+}
+
+const fn sum(fields: &[Field]) -> usize {
+    let mut n = 0;
+    let mut i = 0;
+    while i < fields.len() {
+        n += fields[i].size;
+        i += 1;
+    }
+    n
+}
+
+/// Size of a task's task block.
+pub const fn task_dim(task: Task) -> usize {
+    sum(task_fields(task))
+}
+
+/// The observation layout of one task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    /// The task.
+    pub task: Task,
+}
+
+impl Layout {
+    /// Layout for a task.
+    pub const fn new(task: Task) -> Layout {
+        Layout { task }
+    }
+    /// Task block size.
+    pub const fn task_dim(&self) -> usize {
+        task_dim(self.task)
+    }
+    /// Offset of the task block.
+    pub const fn task_offset(&self) -> usize {
+        PROPRIO_DIM
+    }
+    /// Offset of the reference block.
+    pub const fn reference_offset(&self) -> usize {
+        PROPRIO_DIM + self.task_dim()
+    }
+    /// Total observation size.
+    pub const fn obs_dim(&self) -> usize {
+        self.reference_offset() + REFERENCE_DIM
+    }
+    /// Every field with its offset, in order.
+    pub fn fields(&self) -> impl Iterator<Item = (usize, Field)> + '_ {
+        let mut offset = 0;
+        PROPRIO_FIELDS
+            .iter()
+            .chain(task_fields(self.task))
+            .chain(REFERENCE_FIELDS.iter())
+            .map(move |fld| {
+                let at = offset;
+                offset += fld.size;
+                (at, *fld)
+            })
+    }
+    /// The offset and size of a field by name.
+    pub fn field(&self, name: &str) -> Option<(usize, usize)> {
+        self.fields()
+            .find(|(_, fld)| fld.name == name)
+            .map(|(o, fld)| (o, fld.size))
+    }
+
+    /// The layout descriptor: `tracc-obs/<version>;task=<task>;<block>.<name>@<offset>+<size>;…`.
+    /// Files carry it; a reader compares it verbatim.
+    pub fn write_descriptor(&self, out: &mut impl core::fmt::Write) -> core::fmt::Result {
+        write!(out, "tracc-obs/{LAYOUT_VERSION};task={}", self.task.name())?;
+        for (offset, fld) in self.fields() {
+            write!(
+                out,
+                ";{}.{}@{}+{}",
+                fld.block.name(),
+                fld.name,
+                offset,
+                fld.size
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The descriptor as a `String`.
+    #[cfg(feature = "std")]
+    pub fn descriptor(&self) -> String {
+        let mut s = String::new();
+        // Writing into a String cannot fail.
+        let _ = self.write_descriptor(&mut s);
+        s
+    }
+}
+
+/// A contract violation (small and `Copy`, for `no_std` callers).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ContractError {
+    /// A buffer had the wrong length.
+    Length {
+        /// What the buffer is.
+        what: &'static str,
+        /// Required length.
+        expected: usize,
+        /// Given length.
+        got: usize,
+    },
+    /// A NaN or infinity in an input.
+    NonFinite {
+        /// The field.
+        field: &'static str,
+        /// Element index within it.
+        index: usize,
+    },
+}
+
+impl core::fmt::Display for ContractError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            ContractError::Length {
+                what,
+                expected,
+                got,
+            } => {
+                write!(f, "{what}: expected {expected} values, got {got}")
+            }
+            ContractError::NonFinite { field, index } => {
+                write!(f, "non-finite value in {field}[{index}]")
+            }
+        }
+    }
+}
+
+impl core::error::Error for ContractError {}
+
+/// Proprioceptive input (what the robot measures). Frames as in the module docs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Proprio {
+    /// Pelvis origin in the world, m.
+    pub root_pos_in_world_m: [f64; 3],
+    /// Pelvis orientation in the world, wxyz.
+    pub root_quat_wxyz: [f64; 4],
+    /// Pelvis linear velocity in the pelvis frame, m/s.
+    pub root_lin_vel_in_body_m_s: [f64; 3],
+    /// Pelvis angular velocity in the pelvis frame, rad/s.
+    pub root_ang_vel_in_body_rad_s: [f64; 3],
+    /// Joint positions, motor order, rad.
+    pub q_rad: [f64; NUM_JOINTS],
+    /// Joint velocities, motor order, rad/s.
+    pub dq_rad_s: [f64; NUM_JOINTS],
+    /// The previous normalised action.
+    pub prev_action: [f32; NUM_JOINTS],
+}
+
+/// Reference targets at the current time, in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceTargets {
+    /// Reference pelvis origin, m.
+    pub root_in_world_m: [f64; 3],
+    /// Reference left hand, right hand, left foot, right foot, m.
+    pub hands_feet_in_world_m: [[f64; 3]; 4],
+}
+
+/// Reference timing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceClock {
+    /// Time since episode start, s.
+    pub t_s: f64,
+    /// Release time τ, s.
+    pub tau_s: f64,
+    /// Duration of the reference motion, s.
+    pub duration_s: f64,
+}
+
+impl ReferenceClock {
+    /// Whether the reference is still followed: `t < τ`.
+    pub fn active(&self) -> bool {
+        self.t_s < self.tau_s
+    }
+}
+
+/// Rotate `v` by the inverse of a unit quaternion (wxyz): world → body.
+pub fn rotate_inverse(q_wxyz: &[f64; 4], v: &[f64; 3]) -> [f64; 3] {
+    let [w, x, y, z] = *q_wxyz;
+    rotate(&[w, -x, -y, -z], v)
+}
+
+/// Rotate `v` by a unit quaternion (wxyz): body → world.
+pub fn rotate(q_wxyz: &[f64; 4], v: &[f64; 3]) -> [f64; 3] {
+    let [w, x, y, z] = *q_wxyz;
+    // t = 2 q_vec × v; v' = v + w t + q_vec × t
+    let t = [
+        2.0 * (y * v[2] - z * v[1]),
+        2.0 * (z * v[0] - x * v[2]),
+        2.0 * (x * v[1] - y * v[0]),
+    ];
+    [
+        v[0] + w * t[0] + (y * t[2] - z * t[1]),
+        v[1] + w * t[1] + (z * t[0] - x * t[2]),
+        v[2] + w * t[2] + (x * t[1] - y * t[0]),
+    ]
+}
+
+/// Heading (yaw about +Z) of an orientation, rad: the direction of its body x axis projected
+/// onto the ground plane.
+pub fn heading_rad(q_wxyz: &[f64; 4]) -> f64 {
+    let [w, x, y, z] = *q_wxyz;
+    libm::atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+}
+
+/// Express a world-frame vector in the heading frame of `q_wxyz`.
+pub fn world_to_heading(q_wxyz: &[f64; 4], v: &[f64; 3]) -> [f64; 3] {
+    let h = heading_rad(q_wxyz);
+    let (s, c) = (libm::sin(h), libm::cos(h));
+    [c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]]
+}
+
+fn check_finite(field: &'static str, xs: &[f64]) -> Result<(), ContractError> {
+    match xs.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(ContractError::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+fn put(out: &mut [f32], at: &mut usize, xs: &[f64]) {
+    for (o, x) in out[*at..*at + xs.len()].iter_mut().zip(xs) {
+        *o = *x as f32;
+    }
+    *at += xs.len();
+}
+
+/// Write the proprioception block into `obs[..PROPRIO_DIM]`.
+pub fn write_proprio(p: &Proprio, obs: &mut [f32]) -> Result<(), ContractError> {
+    if obs.len() < PROPRIO_DIM {
+        return Err(ContractError::Length {
+            what: "observation",
+            expected: PROPRIO_DIM,
+            got: obs.len(),
+        });
+    }
+    check_finite("root_pos_in_world_m", &p.root_pos_in_world_m)?;
+    check_finite("root_quat_wxyz", &p.root_quat_wxyz)?;
+    check_finite("root_lin_vel_in_body_m_s", &p.root_lin_vel_in_body_m_s)?;
+    check_finite("root_ang_vel_in_body_rad_s", &p.root_ang_vel_in_body_rad_s)?;
+    check_finite("q_rad", &p.q_rad)?;
+    check_finite("dq_rad_s", &p.dq_rad_s)?;
+    if let Some(index) = p.prev_action.iter().position(|a| !a.is_finite()) {
+        return Err(ContractError::NonFinite {
+            field: "prev_action",
+            index,
+        });
+    }
+    let mut at = 0;
+    put(obs, &mut at, &p.root_pos_in_world_m);
+    let q = p.root_quat_wxyz;
+    let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
+    put(
+        obs,
+        &mut at,
+        &[sign * q[0], sign * q[1], sign * q[2], sign * q[3]],
+    );
+    put(obs, &mut at, &p.root_lin_vel_in_body_m_s);
+    put(obs, &mut at, &p.root_ang_vel_in_body_rad_s);
+    let default = &pose::DEFAULT_STANDING.q_rad;
+    for i in 0..NUM_JOINTS {
+        obs[at + i] = (p.q_rad[i] - default[i]) as f32;
+    }
+    at += NUM_JOINTS;
+    put(obs, &mut at, &p.dq_rad_s);
+    obs[at..at + NUM_JOINTS].copy_from_slice(&p.prev_action);
+    Ok(())
+}
+
+/// Write the reference block (`REFERENCE_DIM` values) into `block`: the offsets from the
+/// robot's current pelvis and end effectors to the reference, in the robot's heading frame,
+/// or all zeros from τ on.
+pub fn write_reference(
+    clock: &ReferenceClock,
+    reference: &ReferenceTargets,
+    robot_root_quat_wxyz: &[f64; 4],
+    robot: &ReferenceTargets,
+    block: &mut [f32],
+) -> Result<(), ContractError> {
+    if block.len() != REFERENCE_DIM {
+        return Err(ContractError::Length {
+            what: "reference block",
+            expected: REFERENCE_DIM,
+            got: block.len(),
+        });
+    }
+    if !clock.active() {
+        block.fill(0.0);
+        return Ok(());
+    }
+    check_finite("ref_root_in_world_m", &reference.root_in_world_m)?;
+    check_finite("robot_root_quat_wxyz", robot_root_quat_wxyz)?;
+    check_finite("robot_root_in_world_m", &robot.root_in_world_m)?;
+    for k in 0..4 {
+        check_finite(
+            "ref_hands_feet_in_world_m",
+            &reference.hands_feet_in_world_m[k],
+        )?;
+        check_finite(
+            "robot_hands_feet_in_world_m",
+            &robot.hands_feet_in_world_m[k],
+        )?;
+    }
+    let phase = if clock.duration_s > 0.0 {
+        (clock.t_s / clock.duration_s).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    let mut at = 0;
+    put(block, &mut at, &[1.0, phase, clock.tau_s]);
+    let offset = |a: &[f64; 3], b: &[f64; 3]| {
+        world_to_heading(
+            robot_root_quat_wxyz,
+            &[a[0] - b[0], a[1] - b[1], a[2] - b[2]],
+        )
+    };
+    put(
+        block,
+        &mut at,
+        &offset(&reference.root_in_world_m, &robot.root_in_world_m),
+    );
+    for k in 0..4 {
+        put(
+            block,
+            &mut at,
+            &offset(
+                &reference.hands_feet_in_world_m[k],
+                &robot.hands_feet_in_world_m[k],
+            ),
+        );
+    }
+    Ok(())
+}
+
+/// Zero the reference block of a whole observation (what the runtime does from τ on).
+pub fn mask_reference(layout: &Layout, obs: &mut [f32]) {
+    let start = layout.reference_offset();
+    if let Some(block) = obs.get_mut(start..start + REFERENCE_DIM) {
+        block.fill(0.0);
+    }
+}
+
+/// Map a normalised action to joint-position targets:
+/// `q* = clamp(q_default + action_scale ⊙ a, joint range)`.
+pub fn action_to_targets(
+    action: &[f32; ACTION_DIM],
+    q_target_rad: &mut [f64; NUM_JOINTS],
+) -> Result<(), ContractError> {
+    if let Some(index) = action.iter().position(|a| !a.is_finite()) {
+        return Err(ContractError::NonFinite {
+            field: "action",
+            index,
+        });
+    }
+    let default = &pose::DEFAULT_STANDING.q_rad;
+    for i in 0..NUM_JOINTS {
+        let j = &JOINTS[i];
+        q_target_rad[i] = j.clamp_q(default[i] + j.action_scale() * f64::from(action[i]));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blocks_add_up() {
+        for task in Task::ALL {
+            let l = Layout::new(task);
+            let total: usize = l.fields().map(|(_, f)| f.size).sum();
+            assert_eq!(total, l.obs_dim());
+            assert!(l.task_dim() <= MAX_TASK_DIM);
+            assert_eq!(l.field("ref_active"), Some((l.reference_offset(), 1)));
+            assert_eq!(l.field("prev_action"), Some((PROPRIO_DIM - 29, 29)));
+        }
+        assert_eq!(PROPRIO_DIM, 100);
+        assert_eq!(sum(&REFERENCE_FIELDS), REFERENCE_DIM);
+        assert_eq!(Layout::new(Task::Football).obs_dim(), 128);
+    }
+
+    #[test]
+    fn descriptor_is_versioned_and_names_offsets() {
+        let d = Layout::new(Task::BoxJump).descriptor();
+        assert!(d.starts_with("tracc-obs/1;task=box-jump;proprio.root_pos_in_world_m@0+3;"));
+        assert!(
+            d.ends_with(";reference.ref_right_foot_offset_in_heading_m@121+3"),
+            "{d}"
+        );
+        assert_ne!(d, Layout::new(Task::LogWalk).descriptor());
+    }
+
+    #[test]
+    fn quaternion_rotation_matches_rotation_matrix() {
+        // 90° about z maps x to y.
+        let s = core::f64::consts::FRAC_1_SQRT_2;
+        let q = [s, 0.0, 0.0, s];
+        let v = rotate(&q, &[1.0, 0.0, 0.0]);
+        assert!((v[0]).abs() < 1e-12 && (v[1] - 1.0).abs() < 1e-12);
+        let back = rotate_inverse(&q, &v);
+        assert!((back[0] - 1.0).abs() < 1e-12 && back[1].abs() < 1e-12);
+        assert!((heading_rad(&q) - core::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        // A world +y offset seen from a robot facing +y is straight ahead (+x).
+        let h = world_to_heading(&q, &[0.0, 2.0, 0.5]);
+        assert!((h[0] - 2.0).abs() < 1e-12 && h[1].abs() < 1e-12 && h[2] == 0.5);
+    }
+
+    fn robot() -> ReferenceTargets {
+        ReferenceTargets {
+            root_in_world_m: [1.0, 2.0, 0.8],
+            hands_feet_in_world_m: [
+                [1.0, 2.2, 1.0],
+                [1.0, 1.8, 1.0],
+                [1.0, 2.1, 0.0],
+                [1.0, 1.9, 0.0],
+            ],
+        }
+    }
+
+    #[test]
+    fn reference_is_masked_at_and_after_tau() {
+        let mut reference = robot();
+        reference.root_in_world_m[0] += 0.1;
+        let q = [1.0, 0.0, 0.0, 0.0];
+        let mut block = [7.0f32; REFERENCE_DIM];
+        let before = ReferenceClock {
+            t_s: 1.0,
+            tau_s: 2.0,
+            duration_s: 4.0,
+        };
+        write_reference(&before, &reference, &q, &robot(), &mut block).unwrap();
+        assert_eq!(&block[..4], &[1.0, 0.25, 2.0, 0.1f64 as f32]);
+        assert!(block[6..].iter().all(|&x| x == 0.0));
+        for t_s in [2.0, 3.5] {
+            let after = ReferenceClock { t_s, ..before };
+            write_reference(&after, &reference, &q, &robot(), &mut block).unwrap();
+            assert!(block.iter().all(|&x| x == 0.0), "t = {t_s}");
+        }
+        let e = write_reference(&before, &reference, &q, &robot(), &mut block[1..]).unwrap_err();
+        assert_eq!(
+            e,
+            ContractError::Length {
+                what: "reference block",
+                expected: 18,
+                got: 17
+            }
+        );
+    }
+
+    #[test]
+    fn proprio_writes_offsets_from_default_and_refuses_nan() {
+        let mut p = Proprio {
+            root_pos_in_world_m: [0.0, 0.0, 0.78],
+            root_quat_wxyz: [-1.0, 0.0, 0.0, 0.0],
+            root_lin_vel_in_body_m_s: [0.0; 3],
+            root_ang_vel_in_body_rad_s: [0.0; 3],
+            q_rad: pose::DEFAULT_STANDING.q_rad,
+            dq_rad_s: [0.0; NUM_JOINTS],
+            prev_action: [0.5; NUM_JOINTS],
+        };
+        let mut obs = [1.0f32; PROPRIO_DIM];
+        write_proprio(&p, &mut obs).unwrap();
+        assert_eq!(&obs[3..7], &[1.0, 0.0, 0.0, 0.0], "w >= 0 hemisphere");
+        assert!(obs[13..42].iter().all(|&x| x == 0.0));
+        assert!(obs[71..].iter().all(|&x| x == 0.5));
+        p.dq_rad_s[4] = f64::INFINITY;
+        assert_eq!(
+            write_proprio(&p, &mut obs),
+            Err(ContractError::NonFinite {
+                field: "dq_rad_s",
+                index: 4
+            })
+        );
+    }
+
+    #[test]
+    fn actions_map_through_scale_and_clamp() {
+        let mut q = [0.0; NUM_JOINTS];
+        action_to_targets(&[0.0; ACTION_DIM], &mut q).unwrap();
+        assert_eq!(q, pose::DEFAULT_STANDING.q_rad);
+        let mut a = [0.0f32; ACTION_DIM];
+        a[3] = 1.0;
+        a[5] = 100.0;
+        action_to_targets(&a, &mut q).unwrap();
+        let knee = &JOINTS[3];
+        assert_eq!(q[3], pose::DEFAULT_STANDING.q_rad[3] + knee.action_scale());
+        assert_eq!(q[5], JOINTS[5].range_rad.1);
+        a[0] = f32::NAN;
+        assert!(action_to_targets(&a, &mut q).is_err());
+    }
+}

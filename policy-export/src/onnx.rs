@@ -1,0 +1,325 @@
+//! The exported ONNX graph, built from standard operators (opset 17).
+//!
+//! `obs [1, D] → (obs − mean) · inv_std → clip ±c → slice into the three blocks → encoders →
+//! tokens [1, 3, T] + embedding → pre-norm transformer layers → LayerNorm → flatten → ELU head →
+//! action [1, 29]`. The batch dimension is fixed to 1: the runtime infers one observation per tick.
+
+use onnx_protobuf::{
+    AttributeProto, GraphProto, Message, ModelProto, NodeProto, OperatorSetIdProto,
+    StringStringEntryProto, TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
+    attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto, type_proto,
+};
+
+use crate::checkpoint::Checkpoint;
+use crate::config::TOKEN_BLOCKS;
+use crate::meta::PolicyMetadata;
+use crate::{Error, INPUT_NAME, OUTPUT_NAME, Result};
+
+/// Opset of the exported graph.
+pub const OPSET: i64 = 17;
+/// ONNX IR version written (IR 8 goes with opset 17).
+pub const IR_VERSION: i64 = 8;
+
+struct Graph<'c> {
+    ckpt: &'c Checkpoint,
+    g: GraphProto,
+    n: usize,
+}
+
+fn attr_int(name: &str, i: i64) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        type_: AttributeType::INT.into(),
+        i,
+        ..Default::default()
+    }
+}
+fn attr_float(name: &str, f: f32) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        type_: AttributeType::FLOAT.into(),
+        f,
+        ..Default::default()
+    }
+}
+fn attr_ints(name: &str, ints: &[i64]) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        type_: AttributeType::INTS.into(),
+        ints: ints.to_vec(),
+        ..Default::default()
+    }
+}
+
+fn value_info(name: &str, dims: &[i64]) -> ValueInfoProto {
+    let shape = TensorShapeProto {
+        dim: dims
+            .iter()
+            .map(|&d| tensor_shape_proto::Dimension {
+                value: Some(tensor_shape_proto::dimension::Value::DimValue(d)),
+                ..Default::default()
+            })
+            .collect(),
+        ..Default::default()
+    };
+    let tensor = type_proto::Tensor {
+        elem_type: DataType::FLOAT as i32,
+        shape: Some(shape).into(),
+        ..Default::default()
+    };
+    ValueInfoProto {
+        name: name.into(),
+        type_: Some(TypeProto {
+            value: Some(type_proto::Value::TensorType(tensor)),
+            ..Default::default()
+        })
+        .into(),
+        ..Default::default()
+    }
+}
+
+impl Graph<'_> {
+    fn fresh(&mut self, hint: &str) -> String {
+        self.n += 1;
+        format!("{hint}_{}", self.n)
+    }
+
+    fn init_f32(&mut self, name: &str, dims: &[usize], data: Vec<f32>) -> String {
+        self.g.initializer.push(TensorProto {
+            name: name.into(),
+            dims: dims.iter().map(|&d| d as i64).collect(),
+            data_type: DataType::FLOAT as i32,
+            raw_data: data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            ..Default::default()
+        });
+        name.into()
+    }
+
+    fn init_i64(&mut self, hint: &str, data: &[i64]) -> String {
+        let name = self.fresh(hint);
+        self.g.initializer.push(TensorProto {
+            name: name.clone(),
+            dims: vec![data.len() as i64],
+            data_type: DataType::INT64 as i32,
+            raw_data: data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            ..Default::default()
+        });
+        name
+    }
+
+    fn node(&mut self, op: &str, inputs: &[&str], attrs: Vec<AttributeProto>) -> String {
+        let out = self.fresh(&op.to_lowercase());
+        self.g.node.push(NodeProto {
+            op_type: op.into(),
+            name: format!("{out}_node"),
+            input: inputs.iter().map(|s| s.to_string()).collect(),
+            output: vec![out.clone()],
+            attribute: attrs,
+            ..Default::default()
+        });
+        out
+    }
+
+    fn param(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+        self.ckpt
+            .param(name, shape)
+            .map(|p| p.data.clone())
+            .map_err(Error::Export)
+    }
+
+    /// `x · Wᵀ + b` for a checkpoint linear layer `name` (`weight` [out, in], `bias` [out]).
+    fn linear(&mut self, x: &str, name: &str, inp: usize, out: usize) -> Result<String> {
+        let w = self.param(&format!("{name}.weight"), &[out, inp])?;
+        let b = self.param(&format!("{name}.bias"), &[out])?;
+        // Store Wᵀ [in, out] so MatMul needs no transpose.
+        let mut wt = vec![0f32; inp * out];
+        for o in 0..out {
+            for i in 0..inp {
+                wt[i * out + o] = w[o * inp + i];
+            }
+        }
+        let wt = self.init_f32(&format!("{name}.weight_t"), &[inp, out], wt);
+        let b = self.init_f32(&format!("{name}.bias"), &[out], b);
+        let y = self.node("MatMul", &[x, &wt], vec![]);
+        Ok(self.node("Add", &[&y, &b], vec![]))
+    }
+
+    fn layer_norm(&mut self, x: &str, name: &str, dim: usize, eps: f32) -> Result<String> {
+        let w = self.param(&format!("{name}.weight"), &[dim])?;
+        let b = self.param(&format!("{name}.bias"), &[dim])?;
+        let w = self.init_f32(&format!("{name}.weight"), &[dim], w);
+        let b = self.init_f32(&format!("{name}.bias"), &[dim], b);
+        Ok(self.node(
+            "LayerNormalization",
+            &[x, &w, &b],
+            vec![attr_int("axis", -1), attr_float("epsilon", eps)],
+        ))
+    }
+
+    fn elu(&mut self, x: &str) -> String {
+        self.node("Elu", &[x], vec![attr_float("alpha", 1.0)])
+    }
+
+    fn reshape(&mut self, x: &str, shape: &[i64]) -> String {
+        let s = self.init_i64("shape", shape);
+        self.node("Reshape", &[x, &s], vec![])
+    }
+}
+
+/// Build the ONNX model of a checkpoint with the given metadata.
+pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
+    let c = &ckpt.config;
+    c.validate().map_err(Error::Export)?;
+    let d = c.obs_dim();
+    if meta.obs_dim != d {
+        return Err(Error::Export(format!(
+            "metadata obs_dim {} != network obs_dim {d}",
+            meta.obs_dim
+        )));
+    }
+    let mut g = Graph {
+        ckpt,
+        g: GraphProto {
+            name: "tracc_policy".into(),
+            ..Default::default()
+        },
+        n: 0,
+    };
+    let t = c.token_dim;
+    let eps = c.ln_eps as f32;
+
+    // Normaliser.
+    let (mean, inv_std) = ckpt.normaliser_f32();
+    let mean = g.init_f32("obs_norm.mean", &[d], mean);
+    let inv_std = g.init_f32("obs_norm.inv_std", &[d], inv_std);
+    let centred = g.node("Sub", &[INPUT_NAME, &mean], vec![]);
+    let scaled = g.node("Mul", &[&centred, &inv_std], vec![]);
+    let lo = g.init_f32("obs_norm.clip_min", &[], vec![-(c.obs_clip as f32)]);
+    let hi = g.init_f32("obs_norm.clip_max", &[], vec![c.obs_clip as f32]);
+    let x = g.node("Clip", &[&scaled, &lo, &hi], vec![]);
+
+    // Encoders → tokens.
+    let axes = g.init_i64("axes", &[1]);
+    let mut tokens = Vec::new();
+    let mut start = 0i64;
+    for (block, dim) in TOKEN_BLOCKS.iter().zip(c.block_dims()) {
+        let s = g.init_i64("start", &[start]);
+        let e = g.init_i64("end", &[start + dim as i64]);
+        let part = g.node("Slice", &[&x, &s, &e, &axes], vec![]);
+        start += dim as i64;
+        let h = g.linear(
+            &part,
+            &format!("actor.enc_{block}.l0"),
+            dim,
+            c.encoder_hidden,
+        )?;
+        let h = g.elu(&h);
+        let tok = g.linear(&h, &format!("actor.enc_{block}.l1"), c.encoder_hidden, t)?;
+        tokens.push(g.node("Unsqueeze", &[&tok, &axes], vec![]));
+    }
+    let refs: Vec<&str> = tokens.iter().map(String::as_str).collect();
+    let stacked = g.node("Concat", &refs, vec![attr_int("axis", 1)]);
+    let embed = g.param("actor.token_embed", &[3, t])?;
+    let embed = g.init_f32("actor.token_embed", &[3, t], embed);
+    let mut x = g.node("Add", &[&stacked, &embed], vec![]);
+
+    // Transformer encoder layers (pre-norm).
+    let heads = c.heads as i64;
+    let dh = (t / c.heads) as i64;
+    let scale = g.init_f32("attn.scale", &[], vec![1.0 / (dh as f32).sqrt()]);
+    for i in 0..c.layers {
+        let b = format!("actor.block{i}");
+        let h = g.layer_norm(&x, &format!("{b}.ln1"), t, eps)?;
+        let mut qkv = Vec::new();
+        for (p, perm) in [
+            ("attn_q", [0, 2, 1, 3]),
+            ("attn_k", [0, 2, 3, 1]),
+            ("attn_v", [0, 2, 1, 3]),
+        ] {
+            let y = g.linear(&h, &format!("{b}.{p}"), t, t)?;
+            let y = g.reshape(&y, &[1, 3, heads, dh]);
+            qkv.push(g.node("Transpose", &[&y], vec![attr_ints("perm", &perm)]));
+        }
+        let scores = g.node("MatMul", &[&qkv[0], &qkv[1]], vec![]);
+        let scores = g.node("Mul", &[&scores, &scale], vec![]);
+        let att = g.node("Softmax", &[&scores], vec![attr_int("axis", -1)]);
+        let ctx = g.node("MatMul", &[&att, &qkv[2]], vec![]);
+        let ctx = g.node("Transpose", &[&ctx], vec![attr_ints("perm", &[0, 2, 1, 3])]);
+        let ctx = g.reshape(&ctx, &[1, 3, t as i64]);
+        let o = g.linear(&ctx, &format!("{b}.attn_o"), t, t)?;
+        x = g.node("Add", &[&x, &o], vec![]);
+        let h = g.layer_norm(&x, &format!("{b}.ln2"), t, eps)?;
+        let f = g.linear(&h, &format!("{b}.ff1"), t, c.ff_dim)?;
+        let f = g.node("Relu", &[&f], vec![]);
+        let f = g.linear(&f, &format!("{b}.ff2"), c.ff_dim, t)?;
+        x = g.node("Add", &[&x, &f], vec![]);
+    }
+    let x = g.layer_norm(&x, "actor.ln_f", t, eps)?;
+    let mut y = g.reshape(&x, &[1, 3 * t as i64]);
+    let mut prev = 3 * t;
+    for (k, &w) in c.head_hidden.iter().enumerate() {
+        y = g.linear(&y, &format!("actor.head.l{k}"), prev, w)?;
+        y = g.elu(&y);
+        prev = w;
+    }
+    let y = g.linear(&y, "actor.head.out", prev, c.action_dim)?;
+    // Name the final value as the graph output.
+    g.g.node.push(NodeProto {
+        op_type: "Identity".into(),
+        name: "action_node".into(),
+        input: vec![y],
+        output: vec![OUTPUT_NAME.into()],
+        ..Default::default()
+    });
+    g.g.input.push(value_info(INPUT_NAME, &[1, d as i64]));
+    g.g.output
+        .push(value_info(OUTPUT_NAME, &[1, c.action_dim as i64]));
+
+    Ok(ModelProto {
+        ir_version: IR_VERSION,
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET,
+            ..Default::default()
+        }],
+        producer_name: "tracc policy-export".into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        graph: Some(g.g).into(),
+        metadata_props: meta
+            .to_props()
+            .into_iter()
+            .map(|(key, value)| StringStringEntryProto {
+                key,
+                value,
+                ..Default::default()
+            })
+            .collect(),
+        ..Default::default()
+    })
+}
+
+/// Serialise a model.
+pub fn to_bytes(model: &ModelProto) -> Result<Vec<u8>> {
+    model
+        .write_to_bytes()
+        .map_err(|e| Error::Export(format!("protobuf encoding: {e}")))
+}
+
+/// Export a checkpoint to ONNX bytes with this build's metadata for its task.
+pub fn export(ckpt: &Checkpoint) -> Result<Vec<u8>> {
+    let task = ckpt.config.task().map_err(Error::Export)?;
+    let meta = PolicyMetadata::for_task(task, ckpt.ponr_window_s, ckpt.tau_star_s);
+    to_bytes(&build(ckpt, &meta)?)
+}
+
+/// Export to a file, atomically (temporary file, then rename).
+pub fn export_to_file(ckpt: &Checkpoint, path: &std::path::Path) -> Result<()> {
+    let bytes = export(ckpt)?;
+    let io = |source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let tmp = path.with_extension("onnx.tmp");
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
