@@ -28,7 +28,9 @@ fn fresh_policy(seed: i64) -> Policy {
     // Undo the small PPO initialisation of the last layer so actions are O(1), as after training.
     let vars = p.vs.variables();
     let w = vars.get("actor.head.out.weight").expect("head weight");
-    tch::no_grad(|| w.shallow_clone().f_mul_scalar_(100.0)).map(drop).expect("scale");
+    tch::no_grad(|| w.shallow_clone().f_mul_scalar_(100.0))
+        .map(drop)
+        .expect("scale");
     p
 }
 
