@@ -1,7 +1,7 @@
 //! The exported ONNX graph, built from standard operators (opset 17).
 //!
 //! `obs [1, D] → (obs − mean) · inv_std → clip ±c → slice into the three blocks → encoders →
-//! tokens [1, 3, T] + embedding → pre-norm transformer layers → LayerNorm → flatten → ELU head →
+//! tokens [3, T] + embedding → pre-norm transformer layers → LayerNorm → flatten → ELU head →
 //! action [1, 29]`. The batch dimension is fixed to 1: the runtime infers one observation per tick.
 
 use onnx_protobuf::{
@@ -127,21 +127,50 @@ impl Graph<'_> {
             .map_err(Error::Export)
     }
 
-    /// `x · Wᵀ + b` for a checkpoint linear layer `name` (`weight` [out, in], `bias` [out]).
-    fn linear(&mut self, x: &str, name: &str, inp: usize, out: usize) -> Result<String> {
+    /// `x · Wᵀ + b` for a 2-D `x` as one `Gemm` (`transB = 1`), from the checkpoint linear layer
+    /// `name` (`weight` [out, in], `bias` [out]), optionally scaled by `scale` (folded into both).
+    fn gemm_scaled(
+        &mut self,
+        x: &str,
+        name: &str,
+        inp: usize,
+        out: usize,
+        scale: f32,
+    ) -> Result<String> {
         let w = self.param(&format!("{name}.weight"), &[out, inp])?;
         let b = self.param(&format!("{name}.bias"), &[out])?;
-        // Store Wᵀ [in, out] so MatMul needs no transpose.
-        let mut wt = vec![0f32; inp * out];
-        for o in 0..out {
-            for i in 0..inp {
-                wt[i * out + o] = w[o * inp + i];
-            }
+        self.gemm_raw(
+            x,
+            name,
+            inp,
+            w.iter().map(|v| v * scale).collect(),
+            b.iter().map(|v| v * scale).collect(),
+        )
+    }
+
+    fn gemm(&mut self, x: &str, name: &str, inp: usize, out: usize) -> Result<String> {
+        self.gemm_scaled(x, name, inp, out, 1.0)
+    }
+
+    /// `Gemm` with given weights `w` [out, in] (row-major) and bias `b` [out].
+    fn gemm_raw(
+        &mut self,
+        x: &str,
+        name: &str,
+        inp: usize,
+        w: Vec<f32>,
+        b: Vec<f32>,
+    ) -> Result<String> {
+        let out = b.len();
+        if w.len() != out * inp {
+            return Err(Error::Export(format!(
+                "{name}: weight has {} values, expected {out}×{inp}",
+                w.len()
+            )));
         }
-        let wt = self.init_f32(&format!("{name}.weight_t"), &[inp, out], wt);
+        let w = self.init_f32(&format!("{name}.weight"), &[out, inp], w);
         let b = self.init_f32(&format!("{name}.bias"), &[out], b);
-        let y = self.node("MatMul", &[x, &wt], vec![]);
-        Ok(self.node("Add", &[&y, &b], vec![]))
+        Ok(self.node("Gemm", &[x, &w, &b], vec![attr_int("transB", 1)]))
     }
 
     fn layer_norm(&mut self, x: &str, name: &str, dim: usize, eps: f32) -> Result<String> {
@@ -198,7 +227,7 @@ pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
     let hi = g.init_f32("obs_norm.clip_max", &[], vec![c.obs_clip as f32]);
     let x = g.node("Clip", &[&scaled, &lo, &hi], vec![]);
 
-    // Encoders → tokens.
+    // Encoders → tokens [3, T] (batch 1 is implicit from here on: every linear is one Gemm).
     let axes = g.init_i64("axes", &[1]);
     let mut tokens = Vec::new();
     let mut start = 0i64;
@@ -207,70 +236,90 @@ pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
         let e = g.init_i64("end", &[start + dim as i64]);
         let part = g.node("Slice", &[&x, &s, &e, &axes], vec![]);
         start += dim as i64;
-        let h = g.linear(
+        let h = g.gemm(
             &part,
             &format!("actor.enc_{block}.l0"),
             dim,
             c.encoder_hidden,
         )?;
         let h = g.elu(&h);
-        let tok = g.linear(&h, &format!("actor.enc_{block}.l1"), c.encoder_hidden, t)?;
-        tokens.push(g.node("Unsqueeze", &[&tok, &axes], vec![]));
+        tokens.push(g.gemm(&h, &format!("actor.enc_{block}.l1"), c.encoder_hidden, t)?);
     }
     let refs: Vec<&str> = tokens.iter().map(String::as_str).collect();
-    let stacked = g.node("Concat", &refs, vec![attr_int("axis", 1)]);
+    let stacked = g.node("Concat", &refs, vec![attr_int("axis", 0)]);
     let embed = g.param("actor.token_embed", &[3, t])?;
     let embed = g.init_f32("actor.token_embed", &[3, t], embed);
     let mut x = g.node("Add", &[&stacked, &embed], vec![]);
 
-    // Transformer encoder layers (pre-norm).
+    // Transformer encoder layers (pre-norm). Q, K and V are one Gemm with the attention scale
+    // 1/√d_head folded into the Q rows; a Split separates them.
     let heads = c.heads as i64;
     let dh = (t / c.heads) as i64;
-    let scale = g.init_f32("attn.scale", &[], vec![1.0 / (dh as f32).sqrt()]);
+    let scale = 1.0 / (dh as f32).sqrt();
+    let split = g.init_i64("split", &[1, 1, 1]);
     for i in 0..c.layers {
         let b = format!("actor.block{i}");
         let h = g.layer_norm(&x, &format!("{b}.ln1"), t, eps)?;
-        let mut qkv = Vec::new();
-        for (p, perm) in [
-            ("attn_q", [0, 2, 1, 3]),
-            ("attn_k", [0, 2, 3, 1]),
-            ("attn_v", [0, 2, 1, 3]),
-        ] {
-            let y = g.linear(&h, &format!("{b}.{p}"), t, t)?;
-            let y = g.reshape(&y, &[1, 3, heads, dh]);
-            qkv.push(g.node("Transpose", &[&y], vec![attr_ints("perm", &perm)]));
+        let (mut w, mut bias) = (Vec::with_capacity(3 * t * t), Vec::with_capacity(3 * t));
+        for (p, s) in [("attn_q", scale), ("attn_k", 1.0), ("attn_v", 1.0)] {
+            w.extend(
+                g.param(&format!("{b}.{p}.weight"), &[t, t])?
+                    .iter()
+                    .map(|v| v * s),
+            );
+            bias.extend(
+                g.param(&format!("{b}.{p}.bias"), &[t])?
+                    .iter()
+                    .map(|v| v * s),
+            );
         }
-        let scores = g.node("MatMul", &[&qkv[0], &qkv[1]], vec![]);
-        let scores = g.node("Mul", &[&scores, &scale], vec![]);
+        let qkv = g.gemm_raw(&h, &format!("{b}.attn_qkv"), t, w, bias)?;
+        let qkv = g.reshape(&qkv, &[3, 3, heads, dh]); // [token, q/k/v, head, d]
+        let qkv = g.node("Transpose", &[&qkv], vec![attr_ints("perm", &[1, 2, 0, 3])]); // [q/k/v, head, token, d]
+        let outs: Vec<String> = ["q", "k", "v"].iter().map(|n| g.fresh(n)).collect();
+        g.g.node.push(NodeProto {
+            op_type: "Split".into(),
+            name: format!("{}_node", outs[0]),
+            input: vec![qkv, split.clone()],
+            output: outs.clone(),
+            attribute: vec![attr_int("axis", 0)],
+            ..Default::default()
+        });
+        let kt = g.node(
+            "Transpose",
+            &[&outs[1]],
+            vec![attr_ints("perm", &[0, 1, 3, 2])],
+        );
+        let scores = g.node("MatMul", &[&outs[0], &kt], vec![]);
         let att = g.node("Softmax", &[&scores], vec![attr_int("axis", -1)]);
-        let ctx = g.node("MatMul", &[&att, &qkv[2]], vec![]);
+        let ctx = g.node("MatMul", &[&att, &outs[2]], vec![]); // [1, head, token, d]
         let ctx = g.node("Transpose", &[&ctx], vec![attr_ints("perm", &[0, 2, 1, 3])]);
-        let ctx = g.reshape(&ctx, &[1, 3, t as i64]);
-        let o = g.linear(&ctx, &format!("{b}.attn_o"), t, t)?;
+        let ctx = g.reshape(&ctx, &[3, t as i64]);
+        let o = g.gemm(&ctx, &format!("{b}.attn_o"), t, t)?;
         x = g.node("Add", &[&x, &o], vec![]);
         let h = g.layer_norm(&x, &format!("{b}.ln2"), t, eps)?;
-        let f = g.linear(&h, &format!("{b}.ff1"), t, c.ff_dim)?;
+        let f = g.gemm(&h, &format!("{b}.ff1"), t, c.ff_dim)?;
         let f = g.node("Relu", &[&f], vec![]);
-        let f = g.linear(&f, &format!("{b}.ff2"), c.ff_dim, t)?;
+        let f = g.gemm(&f, &format!("{b}.ff2"), c.ff_dim, t)?;
         x = g.node("Add", &[&x, &f], vec![]);
     }
     let x = g.layer_norm(&x, "actor.ln_f", t, eps)?;
     let mut y = g.reshape(&x, &[1, 3 * t as i64]);
     let mut prev = 3 * t;
     for (k, &w) in c.head_hidden.iter().enumerate() {
-        y = g.linear(&y, &format!("actor.head.l{k}"), prev, w)?;
+        y = g.gemm(&y, &format!("actor.head.l{k}"), prev, w)?;
         y = g.elu(&y);
         prev = w;
     }
-    let y = g.linear(&y, "actor.head.out", prev, c.action_dim)?;
-    // Name the final value as the graph output.
-    g.g.node.push(NodeProto {
-        op_type: "Identity".into(),
-        name: "action_node".into(),
-        input: vec![y],
-        output: vec![OUTPUT_NAME.into()],
-        ..Default::default()
-    });
+    let y = g.gemm(&y, "actor.head.out", prev, c.action_dim)?;
+    // The last node's output is the graph output.
+    if let Some(last) = g.g.node.last_mut() {
+        for o in &mut last.output {
+            if *o == y {
+                *o = OUTPUT_NAME.into();
+            }
+        }
+    }
     g.g.input.push(value_info(INPUT_NAME, &[1, d as i64]));
     g.g.output
         .push(value_info(OUTPUT_NAME, &[1, c.action_dim as i64]));

@@ -7,7 +7,7 @@
 //! - `demo`: setup, then the main job on its embedded default (`trainer demo`).
 //! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
 //! - `bench`: setup plus the Python peer (`mujoco==4.0.1` in a venv under `.deps/`), then
-//!   `trainer bench-sim`.
+//!   `trainer bench-sim` and the policy inference benchmark (`cargo bench --bench policy`).
 
 use std::fs;
 use std::io::Read;
@@ -162,6 +162,11 @@ fn main() -> Result<()> {
                     &python,
                 ],
                 rest,
+            )?;
+            cargo(
+                &root,
+                &["bench", "--package", "trainer", "--bench", "policy"],
+                &[],
             )
         }
         _ => {
@@ -170,7 +175,7 @@ fn main() -> Result<()> {
                  \n  setup   install libclang (apt); unpack MuJoCo {MUJOCO_VERSION}, ONNX Runtime, libtorch into .deps/\
                  \n  demo    setup, then run the main job on the embedded default\
                  \n  test    setup, then fmt --check, clippy -D warnings, cargo test, cargo doc\
-                 \n  bench   setup + Python peer, then the simulation benchmark"
+                 \n  bench   setup + Python peer, then the simulation and policy benchmarks"
             );
             if cmd == "help" || cmd == "--help" {
                 Ok(())
