@@ -29,6 +29,7 @@ mod tables;
 pub use tables::{BODIES, COLLIDERS, JOINTS, JointId};
 
 pub mod contract;
+pub mod kinematics;
 #[cfg(feature = "std")]
 pub mod mjcf;
 pub mod motor;

@@ -323,6 +323,12 @@ impl World {
         }
     }
 
+    /// The motor torques applied in the last physics step, motor order, N·m.
+    pub fn applied_torques_nm(&self) -> [f64; NUM_JOINTS] {
+        let ctrl = self.data.ctrl();
+        core::array::from_fn(|i| ctrl[self.layout.ctrl[i]])
+    }
+
     /// Write the motor PD torques for the current joint state into `ctrl`.
     fn apply_motor_pd(&mut self) {
         let l = &self.layout;

@@ -174,3 +174,57 @@ fn malformed_mjcf_returns_mujocos_message() {
     .unwrap_err();
     assert!(e.to_string().contains("left_knee_joint"), "{e}");
 }
+
+#[test]
+fn g1_model_forward_kinematics_matches_mujoco() {
+    use g1_model::kinematics::{Frame, hands_feet};
+    use rand::Rng;
+    let sim = flat();
+    let m = sim.model();
+    let sites = [
+        g1_model::LEFT_PALM,
+        g1_model::RIGHT_PALM,
+        g1_model::LEFT_FOOT,
+        g1_model::RIGHT_FOOT,
+    ]
+    .map(|s| m.site_id(s.name).expect("site"));
+    let mut rng = g1_sim::world_rng(3, 0);
+    let mut worst: f64 = 0.0;
+    for _ in 0..50 {
+        let mut state = RobotState::at_rest(&DEFAULT_STANDING);
+        for (q, j) in state.q_rad.iter_mut().zip(JOINTS.iter()) {
+            *q = rng.random_range(j.range_rad.0..j.range_rad.1);
+        }
+        let axis: [f64; 3] = [
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        ];
+        let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+        let quat = g1_model::kinematics::quat_from_axis_angle(
+            &[axis[0] / n, axis[1] / n, axis[2] / n],
+            rng.random_range(-3.0..3.0),
+        );
+        state.pelvis_quat_wxyz = quat;
+        state.pelvis_in_world_m = [
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            1.5,
+        ];
+        let w = sim.world(&state).expect("world");
+        let ours = hands_feet(
+            &Frame {
+                pos_m: state.pelvis_in_world_m,
+                quat_wxyz: quat,
+            },
+            &state.q_rad,
+        );
+        for (p, &site) in ours.iter().zip(&sites) {
+            let theirs = w.data().site_pos_in_world(site).expect("site pos");
+            for k in 0..3 {
+                worst = worst.max((p[k] - theirs[k]).abs());
+            }
+        }
+    }
+    assert!(worst < 1e-9, "max |FK − MuJoCo| = {worst}");
+}

@@ -212,18 +212,20 @@ fn cargo(root: &Path, args: &[&str], extra: &[String]) -> Result<()> {
 
 fn test(root: &Path, extra: &[String]) -> Result<()> {
     cargo(root, &["fmt", "--all", "--check"], &[])?;
-    // The joint tables, gains, poses and motor law must build without std.
-    cargo(
-        root,
-        &[
-            "build",
-            "--quiet",
-            "--package",
-            "g1-model",
-            "--no-default-features",
-        ],
-        &[],
-    )?;
+    // The G1 tables, the contract and the HAL core must build without std.
+    for package in ["g1-model", "hal"] {
+        cargo(
+            root,
+            &[
+                "build",
+                "--quiet",
+                "--package",
+                package,
+                "--no-default-features",
+            ],
+            &[],
+        )?;
+    }
     cargo(
         root,
         &[

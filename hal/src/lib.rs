@@ -1,0 +1,216 @@
+//! # hal: the G1's joint-level hardware abstraction
+//!
+//! `no_std`, allocation-free, no simulator or async runtime in the core:
+//! - [`LowState`] and [`LowCommand`]: fixed-size `repr(C)` types (they cross shared memory),
+//!   per motor in Unitree motor order, mirroring Unitree's `LowState_` / `LowCmd_` fields that
+//!   matter for control, plus a base estimate the simulator fills exactly and a real robot fills
+//!   from a state estimator;
+//! - [`Hal`]: one fallible `read` and one fallible `write` per tick into caller-owned buffers
+//!   (embedded-hal style), with a small `Copy` error type;
+//! - [`unitree`]: Unitree's CRC32 over the C layout of `LowCmd_` / `LowState_` (golden vectors);
+//! - backends in modules behind features: [`sim`] (feature `sim`: the MuJoCo world in-process,
+//!   the motor PD at 240 Hz).
+//!
+//! [`conformance`] is the one test suite every backend must pass.
+#![cfg_attr(not(feature = "std"), no_std)]
+#![warn(missing_docs)]
+
+pub mod conformance;
+#[cfg(feature = "sim")]
+pub mod sim;
+pub mod unitree;
+
+use g1_model::NUM_JOINTS;
+
+/// Why a backend call failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HalError {
+    /// No fresh state is available yet (the caller's watchdog decides when this is fatal).
+    NoData,
+    /// The peer (robot, simulator process) is gone.
+    Disconnected,
+    /// A message failed its integrity check.
+    Corrupt,
+    /// The backend itself failed (simulator error, OS error).
+    Backend,
+    /// A command was refused (non-finite value, wrong mode).
+    InvalidCommand,
+}
+
+impl core::fmt::Display for HalError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            HalError::NoData => "no fresh state",
+            HalError::Disconnected => "peer disconnected",
+            HalError::Corrupt => "message failed its integrity check",
+            HalError::Backend => "backend failure",
+            HalError::InvalidCommand => "invalid command",
+        })
+    }
+}
+
+impl core::error::Error for HalError {}
+
+/// One motor's measured state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct MotorState {
+    /// Joint position, rad.
+    pub q_rad: f32,
+    /// Joint velocity, rad/s.
+    pub dq_rad_s: f32,
+    /// Estimated joint torque, N·m.
+    pub tau_est_nm: f32,
+}
+
+/// The pelvis IMU.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct ImuState {
+    /// Orientation in the world, quaternion **wxyz** (Unitree's `IMUState_.quaternion` order).
+    pub quat_wxyz: [f32; 4],
+    /// Angular velocity in the IMU (pelvis) frame, rad/s.
+    pub gyro_rad_s: [f32; 3],
+    /// Specific force in the IMU frame (includes gravity), m/s².
+    pub acc_m_s2: [f32; 3],
+}
+
+/// Pelvis position and velocity: exact in simulation, from a state estimator on the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct BaseEstimate {
+    /// Pelvis origin in the world, m.
+    pub pelvis_in_world_m: [f32; 3],
+    /// Pelvis linear velocity in the world frame, m/s.
+    pub lin_vel_in_world_m_s: [f32; 3],
+    /// 1 if the estimate is valid, 0 if none is available.
+    pub valid: u32,
+}
+
+/// The robot's low-level state for one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct LowState {
+    /// Monotonic counter of the state source (increments every published state).
+    pub tick: u64,
+    /// Time of the state on the source's clock, ns.
+    pub stamp_ns: u64,
+    /// Motors in motor order.
+    pub motors: [MotorState; NUM_JOINTS],
+    /// Pelvis IMU.
+    pub imu: ImuState,
+    /// Base estimate.
+    pub base: BaseEstimate,
+}
+
+/// Command mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u32)]
+pub enum Mode {
+    /// Motors unpowered (zero torque).
+    #[default]
+    Disabled = 0,
+    /// PD control per [`MotorCommand`].
+    Enabled = 1,
+}
+
+/// One motor's command (Unitree `MotorCmd_`): τ = kp·(q* − q) + kd·(dq* − dq) + τ_ff.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct MotorCommand {
+    /// Position target, rad.
+    pub q_target_rad: f32,
+    /// Velocity target, rad/s.
+    pub dq_target_rad_s: f32,
+    /// Stiffness, N·m/rad.
+    pub kp: f32,
+    /// Damping, N·m·s/rad.
+    pub kd: f32,
+    /// Feed-forward torque, N·m.
+    pub tau_ff_nm: f32,
+}
+
+/// The command for one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct LowCommand {
+    /// The state tick this command answers (lets a lockstep peer match them).
+    pub tick: u64,
+    /// Mode for all motors.
+    pub mode: Mode,
+    /// Motors in motor order.
+    pub motors: [MotorCommand; NUM_JOINTS],
+}
+
+impl LowState {
+    /// Index of the first non-finite value, named, if any.
+    pub fn first_non_finite(&self) -> Option<&'static str> {
+        let bad = |xs: &[f32]| xs.iter().any(|x| !x.is_finite());
+        for m in &self.motors {
+            if bad(&[m.q_rad, m.dq_rad_s, m.tau_est_nm]) {
+                return Some("motors");
+            }
+        }
+        if bad(&self.imu.quat_wxyz) || bad(&self.imu.gyro_rad_s) || bad(&self.imu.acc_m_s2) {
+            return Some("imu");
+        }
+        if bad(&self.base.pelvis_in_world_m) || bad(&self.base.lin_vel_in_world_m_s) {
+            return Some("base");
+        }
+        None
+    }
+}
+
+impl LowCommand {
+    /// Whether every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.motors.iter().all(|m| {
+            [m.q_target_rad, m.dq_target_rad_s, m.kp, m.kd, m.tau_ff_nm]
+                .iter()
+                .all(|x| x.is_finite())
+        })
+    }
+
+    /// The damping command: kp = 0, kd as given, no feed-forward, mode enabled.
+    pub fn damping(tick: u64, kd: f32) -> LowCommand {
+        LowCommand {
+            tick,
+            mode: Mode::Enabled,
+            motors: [MotorCommand {
+                kd,
+                ..Default::default()
+            }; NUM_JOINTS],
+        }
+    }
+}
+
+/// The joint-level interface: one read and one write per tick, into caller-owned buffers.
+pub trait Hal {
+    /// Fill `state` with the latest state. `Err(NoData)` if nothing new arrived.
+    fn read(&mut self, state: &mut LowState) -> Result<(), HalError>;
+    /// Send a command.
+    fn write(&mut self, cmd: &LowCommand) -> Result<(), HalError>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_are_fixed() {
+        assert_eq!(core::mem::size_of::<MotorState>(), 12);
+        assert_eq!(core::mem::size_of::<MotorCommand>(), 20);
+        assert_eq!(core::mem::size_of::<LowState>(), 8 + 8 + 29 * 12 + 40 + 28);
+        assert_eq!(core::mem::size_of::<LowCommand>(), 8 + 4 + 29 * 20);
+        assert_eq!(core::mem::align_of::<LowState>(), 8);
+    }
+
+    #[test]
+    fn non_finite_state_is_named() {
+        let mut s = LowState::default();
+        assert_eq!(s.first_non_finite(), None);
+        s.imu.gyro_rad_s[1] = f32::NAN;
+        assert_eq!(s.first_non_finite(), Some("imu"));
+        assert!(LowCommand::damping(3, 8.0).is_finite());
+    }
+}
