@@ -53,6 +53,7 @@ impl core::error::Error for HalError {}
 
 /// One motor's measured state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(C)]
 pub struct MotorState {
     /// Joint position, rad.
@@ -65,6 +66,7 @@ pub struct MotorState {
 
 /// The pelvis IMU.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(C)]
 pub struct ImuState {
     /// Orientation in the world, quaternion **wxyz** (Unitree's `IMUState_.quaternion` order).
@@ -77,6 +79,7 @@ pub struct ImuState {
 
 /// Pelvis position and velocity: exact in simulation, from a state estimator on the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(C)]
 pub struct BaseEstimate {
     /// Pelvis origin in the world, m.
@@ -89,6 +92,7 @@ pub struct BaseEstimate {
 
 /// The robot's low-level state for one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(C)]
 pub struct LowState {
     /// Monotonic counter of the state source (increments every published state).
@@ -105,6 +109,7 @@ pub struct LowState {
 
 /// Command mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(u32)]
 pub enum Mode {
     /// Motors unpowered (zero torque).
@@ -116,6 +121,7 @@ pub enum Mode {
 
 /// One motor's command (Unitree `MotorCmd_`): τ = kp·(q* − q) + kd·(dq* − dq) + τ_ff.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(C)]
 pub struct MotorCommand {
     /// Position target, rad.
@@ -132,6 +138,7 @@ pub struct MotorCommand {
 
 /// The command for one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[repr(C)]
 pub struct LowCommand {
     /// The state tick this command answers (lets a lockstep peer match them).

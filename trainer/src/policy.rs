@@ -29,6 +29,8 @@ pub enum PolicyError {
 /// Result alias.
 pub type Result<T> = std::result::Result<T, PolicyError>;
 
+static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Running mean and variance of raw observations (parallel Welford / Chan et al.), in f64.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunningNorm {
@@ -157,6 +159,11 @@ impl Policy {
     /// A freshly initialised policy; `seed` fixes libtorch's generator for the initial weights.
     pub fn new(config: PolicyConfig, seed: i64) -> Result<Policy> {
         config.validate().map_err(PolicyError::Invalid)?;
+        // libtorch's generator is process-global: hold a lock from seeding to the last initial
+        // value so concurrent initialisations cannot interleave (same seed → same weights).
+        let _init = INIT_LOCK
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         tch::manual_seed(seed);
         let vs = nn::VarStore::new(Device::Cpu);
         let root = vs.root();
@@ -415,6 +422,23 @@ mod tests {
         assert_eq!(back, c);
         let q = Policy::from_checkpoint(&back).unwrap();
         assert!(q.actor_mean(&obs).equal(&a));
+    }
+
+    #[test]
+    fn same_seed_same_weights_even_under_concurrent_initialisation() {
+        let weights = |seed: i64| -> Vec<f32> {
+            let p = Policy::new(tiny(Task::Flat), seed).unwrap();
+            let c = p.to_checkpoint().unwrap();
+            c.params.values().flat_map(|p| p.data.clone()).collect()
+        };
+        let a = weights(5);
+        let handles: Vec<_> = (0..4)
+            .map(|i| std::thread::spawn(move || weights(5 + (i % 2))))
+            .collect();
+        let got: Vec<Vec<f32>> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+        assert_eq!(got[0], a);
+        assert_eq!(got[2], a);
+        assert_ne!(got[1], a);
     }
 
     #[test]

@@ -212,8 +212,8 @@ fn cargo(root: &Path, args: &[&str], extra: &[String]) -> Result<()> {
 
 fn test(root: &Path, extra: &[String]) -> Result<()> {
     cargo(root, &["fmt", "--all", "--check"], &[])?;
-    // The G1 tables, the contract and the HAL core must build without std.
-    for package in ["g1-model", "hal"] {
+    // The G1 tables, the contract, the HAL core and the controller core must build without std.
+    for package in ["g1-model", "hal", "runtime"] {
         cargo(
             root,
             &[

@@ -1,0 +1,36 @@
+//! # runtime: what runs on the robot
+//!
+//! - [`controller`]: the fixed-step tick with its safety layer (`no_std`, allocation-free);
+//! - [`log`]: the tick log: a magic + format-version header, then one checksummed postcard
+//!   record per tick (state, observation, action, command, safety state); a reader that reports
+//!   a truncated or corrupt log at the record where it breaks and still yields the intact
+//!   prefix.
+//!
+//! The record encoding is `no_std` and writes into caller-owned buffers; file I/O needs `std`.
+#![cfg_attr(not(feature = "std"), no_std)]
+#![warn(missing_docs)]
+
+pub mod controller;
+pub mod log;
+
+/// The exported ONNX policy drives the controller directly (its `run` does not allocate).
+#[cfg(feature = "onnx")]
+impl controller::Policy for policy_export::OnnxPolicy {
+    fn infer(
+        &mut self,
+        obs: &[f32],
+        action: &mut [f32; g1_model::contract::ACTION_DIM],
+    ) -> Result<(), controller::PolicyFault> {
+        let input = self.input_mut();
+        if input.len() != obs.len() {
+            return Err(controller::PolicyFault);
+        }
+        input.copy_from_slice(obs);
+        let out = self.run().map_err(|_| controller::PolicyFault)?;
+        if out.len() != action.len() {
+            return Err(controller::PolicyFault);
+        }
+        action.copy_from_slice(out);
+        Ok(())
+    }
+}

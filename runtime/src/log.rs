@@ -1,0 +1,458 @@
+//! The tick log.
+//!
+//! ```text
+//! file   = header record*
+//! header = MAGIC (8 bytes "TRACCLOG") | FORMAT_VERSION (u32 LE) | len (u32 LE) | meta (postcard) | crc32(meta) (u32 LE)
+//! record = len (u32 LE) | TickRecord (postcard, len bytes) | crc32(TickRecord bytes) (u32 LE)
+//! ```
+//! CRC-32 is the IEEE polynomial (`crc32fast`). Records are encoded into a caller-owned
+//! buffer of [`MAX_RECORD_BYTES`], so logging a tick allocates nothing.
+
+use g1_model::contract::{ACTION_DIM, MAX_OBS_DIM};
+use hal::{LowCommand, LowState};
+use serde::{Deserialize, Serialize};
+
+/// File magic.
+pub const MAGIC: [u8; 8] = *b"TRACCLOG";
+/// Log format version; bump on any change of the header or record layout.
+pub const FORMAT_VERSION: u32 = 1;
+/// Upper bound of one encoded record (postcard varints make records smaller).
+pub const MAX_RECORD_BYTES: usize = 8192;
+/// Upper bound of the encoded header metadata.
+pub const MAX_META_BYTES: usize = 1024;
+
+/// What a log is about: enough to re-run the controller on it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogMeta {
+    /// Task name.
+    pub task: heapless::String<32>,
+    /// SHA-256 of the policy file, hex.
+    pub policy_sha256: heapless::String<64>,
+    /// Release time τ, s.
+    pub tau_s: f64,
+    /// Control period, s.
+    pub control_dt_s: f64,
+    /// Backend name (`sim`, `shm`, …).
+    pub backend: heapless::String<16>,
+}
+
+/// Safety state of the controller at a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Safety {
+    /// Running the policy.
+    Running,
+    /// Damping, with the reason it was entered (never left by itself).
+    Damping(DampingReason),
+}
+
+/// Why the controller entered damping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DampingReason {
+    /// No fresh state within the watchdog bound.
+    StaleState,
+    /// A NaN or infinity in the state (field group named by index: 0 motors, 1 IMU, 2 base).
+    NonFiniteState(u8),
+    /// The policy produced a non-finite action or failed.
+    PolicyFault,
+    /// The pelvis tilted beyond the bound.
+    Tilt,
+    /// An e-stop was requested.
+    EStop,
+    /// The HAL refused or failed to send a command.
+    CommandFailed,
+    /// The state carries no valid base estimate (pelvis position / velocity).
+    NoBaseEstimate,
+    /// A joint moved faster than its velocity limit allows.
+    JointVelocity(u8),
+    /// The task observation given to the controller has the wrong size.
+    TaskObservation,
+}
+
+/// Everything about one control tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TickRecord {
+    /// Controller tick (0, 1, …).
+    pub tick: u64,
+    /// Controller time, ns (tick × control period).
+    pub t_ns: u64,
+    /// The state read this tick (`None`: no fresh state).
+    pub state: Option<LowState>,
+    /// The observation given to the policy (empty when the policy did not run).
+    pub obs: heapless::Vec<f32, MAX_OBS_DIM>,
+    /// The policy's action (zeros when it did not run).
+    pub action: [f32; ACTION_DIM],
+    /// The command written.
+    pub command: LowCommand,
+    /// Safety state after this tick.
+    pub safety: Safety,
+}
+
+pub use heapless;
+
+impl Default for TickRecord {
+    /// An empty record (no allocation): reuse one across ticks.
+    fn default() -> Self {
+        TickRecord {
+            tick: 0,
+            t_ns: 0,
+            state: None,
+            obs: heapless::Vec::new(),
+            action: [0.0; ACTION_DIM],
+            command: LowCommand::default(),
+            safety: Safety::Running,
+        }
+    }
+}
+
+/// Why a log could not be read (past the intact prefix).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogError {
+    /// The file does not start with the magic.
+    BadMagic,
+    /// Written by another format version.
+    Version {
+        /// The file's version.
+        found: u32,
+    },
+    /// The header is cut short or fails its checksum.
+    BadHeader,
+    /// The log ends inside record `record` (0-based) at byte `offset`.
+    Truncated {
+        /// Index of the broken record.
+        record: u64,
+        /// Byte offset where it starts.
+        offset: u64,
+    },
+    /// Record `record` at byte `offset` fails its checksum or does not decode.
+    Corrupt {
+        /// Index of the broken record.
+        record: u64,
+        /// Byte offset where it starts.
+        offset: u64,
+    },
+    /// A record or header does not fit the encoding buffer.
+    TooLarge,
+}
+
+impl core::fmt::Display for LogError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            LogError::BadMagic => write!(f, "not a tracc log (bad magic)"),
+            LogError::Version { found } => write!(
+                f,
+                "log format version {found}, this build reads {FORMAT_VERSION}"
+            ),
+            LogError::BadHeader => write!(f, "log header is truncated or corrupt"),
+            LogError::Truncated { record, offset } => {
+                write!(f, "log is truncated in record {record} (byte {offset})")
+            }
+            LogError::Corrupt { record, offset } => {
+                write!(f, "log record {record} (byte {offset}) is corrupt")
+            }
+            LogError::TooLarge => write!(f, "record larger than {MAX_RECORD_BYTES} bytes"),
+        }
+    }
+}
+
+impl core::error::Error for LogError {}
+
+fn crc(bytes: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(bytes);
+    h.finalize()
+}
+
+/// Encode the header into `out`; returns the bytes used.
+pub fn encode_header(meta: &LogMeta, out: &mut [u8]) -> Result<usize, LogError> {
+    if out.len() < 20 {
+        return Err(LogError::TooLarge);
+    }
+    let end = out.len() - 4;
+    let body = postcard::to_slice(meta, &mut out[16..end]).map_err(|_| LogError::TooLarge)?;
+    let n = body.len();
+    let c = crc(body);
+    out[..8].copy_from_slice(&MAGIC);
+    out[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out[12..16].copy_from_slice(&(n as u32).to_le_bytes());
+    out[16 + n..20 + n].copy_from_slice(&c.to_le_bytes());
+    Ok(20 + n)
+}
+
+/// Encode one record (length, postcard body, CRC) into `out`; returns the bytes used.
+pub fn encode_record(rec: &TickRecord, out: &mut [u8]) -> Result<usize, LogError> {
+    if out.len() < 8 {
+        return Err(LogError::TooLarge);
+    }
+    let end = out.len() - 4;
+    let body = postcard::to_slice(rec, &mut out[4..end]).map_err(|_| LogError::TooLarge)?;
+    let n = body.len();
+    let c = crc(body);
+    out[..4].copy_from_slice(&(n as u32).to_le_bytes());
+    out[4 + n..8 + n].copy_from_slice(&c.to_le_bytes());
+    Ok(8 + n)
+}
+
+fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
+    let b = bytes.get(at..at + 4)?;
+    Some(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+}
+
+/// Decode the header; returns the metadata and where the records start.
+pub fn decode_header(bytes: &[u8]) -> Result<(LogMeta, usize), LogError> {
+    if bytes.len() < 8 || bytes[..8] != MAGIC {
+        return Err(LogError::BadMagic);
+    }
+    let version = u32_at(bytes, 8).ok_or(LogError::BadHeader)?;
+    if version != FORMAT_VERSION {
+        return Err(LogError::Version { found: version });
+    }
+    let n = u32_at(bytes, 12).ok_or(LogError::BadHeader)? as usize;
+    let body = bytes.get(16..16 + n).ok_or(LogError::BadHeader)?;
+    let c = u32_at(bytes, 16 + n).ok_or(LogError::BadHeader)?;
+    if c != crc(body) {
+        return Err(LogError::BadHeader);
+    }
+    let meta = postcard::from_bytes(body).map_err(|_| LogError::BadHeader)?;
+    Ok((meta, 20 + n))
+}
+
+/// Iterator over the records of a log body; yields the intact prefix, then at most one error.
+#[derive(Debug)]
+pub struct Records<'a> {
+    bytes: &'a [u8],
+    at: usize,
+    index: u64,
+    done: bool,
+}
+
+/// Iterate over the records starting at byte `start` (from [`decode_header`]).
+pub fn records(bytes: &[u8], start: usize) -> Records<'_> {
+    Records {
+        bytes,
+        at: start,
+        index: 0,
+        done: false,
+    }
+}
+
+impl Iterator for Records<'_> {
+    type Item = Result<TickRecord, LogError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done || self.at == self.bytes.len() {
+            return None;
+        }
+        let (record, offset) = (self.index, self.at as u64);
+        let fail = |s: &mut Self, e| {
+            s.done = true;
+            Some(Err(e))
+        };
+        let Some(n) = u32_at(self.bytes, self.at) else {
+            return fail(self, LogError::Truncated { record, offset });
+        };
+        let n = n as usize;
+        if n > MAX_RECORD_BYTES {
+            return fail(self, LogError::Corrupt { record, offset });
+        }
+        let (Some(body), Some(c)) = (
+            self.bytes.get(self.at + 4..self.at + 4 + n),
+            u32_at(self.bytes, self.at + 4 + n),
+        ) else {
+            return fail(self, LogError::Truncated { record, offset });
+        };
+        if c != crc(body) {
+            return fail(self, LogError::Corrupt { record, offset });
+        }
+        match postcard::from_bytes(body) {
+            Ok(rec) => {
+                self.at += 8 + n;
+                self.index += 1;
+                Some(Ok(rec))
+            }
+            Err(_) => fail(self, LogError::Corrupt { record, offset }),
+        }
+    }
+}
+
+/// A log file being written: header first, then one record per tick, each flushed to the OS
+/// before the next tick (a crash loses at most the tick in progress).
+#[cfg(feature = "std")]
+#[derive(Debug)]
+pub struct LogWriter<W: std::io::Write> {
+    out: W,
+    buf: [u8; MAX_RECORD_BYTES],
+    records: u64,
+}
+
+#[cfg(feature = "std")]
+impl<W: std::io::Write> LogWriter<W> {
+    /// Start a log with its header.
+    pub fn new(mut out: W, meta: &LogMeta) -> std::io::Result<LogWriter<W>> {
+        let mut buf = [0u8; MAX_RECORD_BYTES];
+        let n = encode_header(meta, &mut buf[..MAX_META_BYTES]).map_err(std::io::Error::other)?;
+        out.write_all(&buf[..n])?;
+        Ok(LogWriter {
+            out,
+            buf,
+            records: 0,
+        })
+    }
+
+    /// Append one record (no heap allocation).
+    pub fn write(&mut self, rec: &TickRecord) -> std::io::Result<()> {
+        let n = encode_record(rec, &mut self.buf).map_err(std::io::Error::other)?;
+        self.out.write_all(&self.buf[..n])?;
+        self.out.flush()?;
+        self.records += 1;
+        Ok(())
+    }
+
+    /// Records written so far.
+    pub fn records(&self) -> u64 {
+        self.records
+    }
+
+    /// The underlying writer.
+    pub fn into_inner(self) -> W {
+        self.out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hal::{Mode, MotorCommand};
+    use proptest::prelude::*;
+
+    fn meta() -> LogMeta {
+        LogMeta {
+            task: "football".try_into().unwrap(),
+            policy_sha256: "ab".repeat(32).as_str().try_into().unwrap(),
+            tau_s: 1.5,
+            control_dt_s: g1_model::CONTROL_DT_S,
+            backend: "sim".try_into().unwrap(),
+        }
+    }
+
+    fn record(tick: u64, x: f32) -> TickRecord {
+        let mut state = LowState {
+            tick,
+            stamp_ns: tick.wrapping_mul(33_333_333),
+            ..Default::default()
+        };
+        state.motors[3].q_rad = x;
+        state.imu.quat_wxyz = [1.0, 0.0, 0.0, x];
+        TickRecord {
+            tick,
+            t_ns: tick.wrapping_mul(33_333_333),
+            state: Some(state),
+            obs: heapless::Vec::from_slice(&[x; 128]).unwrap(),
+            action: [x * 0.5; ACTION_DIM],
+            command: LowCommand {
+                tick,
+                mode: Mode::Enabled,
+                motors: [MotorCommand {
+                    q_target_rad: x,
+                    kp: 40.0,
+                    kd: 2.0,
+                    ..Default::default()
+                }; 29],
+            },
+            safety: if tick > 5 {
+                Safety::Damping(DampingReason::Tilt)
+            } else {
+                Safety::Running
+            },
+        }
+    }
+
+    fn log(n: u64) -> Vec<u8> {
+        let mut w = LogWriter::new(Vec::new(), &meta()).unwrap();
+        for t in 0..n {
+            w.write(&record(t, t as f32 * 0.25)).unwrap();
+        }
+        w.into_inner()
+    }
+
+    #[test]
+    fn golden_header_bytes() {
+        let mut buf = [0u8; 256];
+        let n = encode_header(&meta(), &mut buf).unwrap();
+        assert_eq!(&buf[..12], b"TRACCLOG\x01\x00\x00\x00");
+        let len = u32::from_le_bytes([buf[12], buf[13], buf[14], buf[15]]) as usize;
+        assert_eq!(n, 20 + len);
+        // task (len 8 + "football"), sha (len 64 + hex), τ as f64 LE, dt, backend (len 3 + "sim").
+        assert_eq!(&buf[16..25], b"\x08football");
+        assert_eq!(buf[25], 64);
+        assert_eq!(&buf[90..98], &1.5f64.to_le_bytes());
+        assert_eq!(&buf[106..110], b"\x03sim");
+        assert_eq!(len, 94);
+        let crc = u32::from_le_bytes([buf[110], buf[111], buf[112], buf[113]]);
+        assert_eq!(crc, crc32fast::hash(&buf[16..110]));
+    }
+
+    #[test]
+    fn round_trip_and_prefix_on_truncation() {
+        let bytes = log(10);
+        let (m, start) = decode_header(&bytes).unwrap();
+        assert_eq!(m, meta());
+        let all: Vec<_> = records(&bytes, start).collect::<Result<_, _>>().unwrap();
+        assert_eq!(all.len(), 10);
+        assert_eq!(all[7], record(7, 1.75));
+        // Cut in the middle of record 6: records 0…5 survive, then the break is named.
+        let cut = &bytes[..bytes.len() - 3 * (bytes.len() - start) / 10 - 7];
+        let got: Vec<_> = records(cut, start).collect();
+        assert_eq!(got.len(), 7);
+        assert!(got[..6].iter().all(Result::is_ok));
+        assert!(
+            matches!(got[6], Err(LogError::Truncated { record: 6, .. })),
+            "{:?}",
+            got[6]
+        );
+    }
+
+    #[test]
+    fn corruption_is_found_at_its_record() {
+        let mut bytes = log(8);
+        let (_, start) = decode_header(&bytes).unwrap();
+        // Records have varint-dependent lengths: walk them to find record 3.
+        let mut at = start;
+        for _ in 0..3 {
+            at += 8 + u32_at(&bytes, at).unwrap() as usize;
+        }
+        bytes[at + 20] ^= 0x40;
+        let got: Vec<_> = records(&bytes, start).collect();
+        assert_eq!(got.len(), 4);
+        assert_eq!(
+            got[3],
+            Err(LogError::Corrupt {
+                record: 3,
+                offset: at as u64
+            })
+        );
+        assert_eq!(decode_header(b"NOTALOG!xxxx"), Err(LogError::BadMagic));
+        let mut v2 = log(1);
+        v2[8] = 2;
+        assert_eq!(decode_header(&v2), Err(LogError::Version { found: 2 }));
+    }
+
+    proptest! {
+        #[test]
+        fn any_record_round_trips(tick in any::<u64>(), x in any::<f32>(), n in 0usize..=128, damp in any::<bool>()) {
+            let mut rec = record(tick, x);
+            rec.obs.truncate(n);
+            rec.state = if damp { None } else { rec.state };
+            rec.safety = if damp { Safety::Damping(DampingReason::StaleState) } else { Safety::Running };
+            let mut buf = [0u8; MAX_RECORD_BYTES];
+            let len = encode_record(&rec, &mut buf).unwrap();
+            let back: Vec<_> = records(&buf[..len], 0).collect();
+            prop_assert_eq!(back.len(), 1);
+            let got = back[0].clone().unwrap();
+            // Compare bitwise (NaN ≠ NaN under PartialEq).
+            prop_assert_eq!(got.action.map(f32::to_bits), rec.action.map(f32::to_bits));
+            prop_assert_eq!(got.obs.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), rec.obs.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+            prop_assert_eq!(got.tick, rec.tick);
+            prop_assert_eq!(got.safety, rec.safety);
+        }
+    }
+}

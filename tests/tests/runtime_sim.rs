@@ -1,0 +1,155 @@
+//! The controller on the in-process MuJoCo backend with an ONNX policy exported from freshly
+//! initialised weights (no trained policy exists yet): no Rust heap allocation in steady state,
+//! byte-identical logs for identical runs, and damping on an injected NaN.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use g1_model::mjcf::{Scene, Task};
+use hal::sim::SimHal;
+use hal::{Hal, LowState};
+use policy_export::{OnnxPolicy, PolicyConfig, SessionOptions, onnx};
+use runtime::controller::{Controller, ControllerConfig};
+use runtime::log::{DampingReason, LogMeta, LogWriter, Safety, TickRecord, decode_header, records};
+
+struct Counting;
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: forwards to the system allocator.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: caller's contract.
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: caller's contract.
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: caller's contract.
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+fn fresh_policy() -> OnnxPolicy {
+    let p = trainer::policy::Policy::new(
+        PolicyConfig {
+            layers: 2,
+            ..PolicyConfig::paper(Task::Flat)
+        },
+        21,
+    )
+    .expect("policy");
+    let bytes = onnx::export(&p.to_checkpoint().expect("ckpt")).expect("export");
+    OnnxPolicy::from_bytes(&bytes, "fresh.onnx", SessionOptions::default()).expect("load")
+}
+
+fn meta() -> LogMeta {
+    LogMeta {
+        task: "flat".try_into().expect("fits"),
+        policy_sha256: runtime::log::heapless::String::new(),
+        tau_s: 2.0,
+        control_dt_s: g1_model::CONTROL_DT_S,
+        backend: "sim".try_into().expect("fits"),
+    }
+}
+
+/// Run `ticks` ticks; when the controller enters damping (the untrained policy falls), restart
+/// the episode (fresh world state and controller, both allocation-free). Returns the log.
+fn run(ticks: usize, policy: &mut OnnxPolicy, count_from: Option<usize>) -> (Vec<u8>, u64, usize) {
+    let mut hal = SimHal::new(&Scene::Flat).expect("sim");
+    let start = hal.world().state();
+    let mut log = LogWriter::new(Vec::with_capacity(ticks * 2048 + 4096), &meta()).expect("log");
+    let mut ctl = Controller::new(ControllerConfig::new(Task::Flat, 2.0));
+    let mut rec = TickRecord::default();
+    let mut state = LowState::default();
+    let mut episodes = 1;
+    for k in 0..ticks {
+        if Some(k) == count_from {
+            ALLOCS.store(0, Ordering::SeqCst);
+            COUNTING.store(true, Ordering::SeqCst);
+        }
+        let got = hal.read(&mut state).ok().map(|()| &state);
+        ctl.tick(got, &[0.0], false, policy, &mut rec);
+        hal.write(&rec.command).expect("write");
+        log.write(&rec).expect("log");
+        if rec.safety != Safety::Running {
+            hal.world_mut().reset(&start).expect("reset");
+            ctl = Controller::new(ControllerConfig::new(Task::Flat, 2.0));
+            episodes += 1;
+        }
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    (log.into_inner(), ALLOCS.load(Ordering::SeqCst), episodes)
+}
+
+#[test]
+fn ten_thousand_ticks_without_heap_allocation_sim_backend_fresh_weights() {
+    let mut policy = fresh_policy();
+    let (log, allocs, episodes) = run(10_100, &mut policy, Some(100));
+    assert_eq!(
+        allocs, 0,
+        "Rust heap allocations over 10,000 steady-state ticks"
+    );
+    let (_, start) = decode_header(&log).expect("header");
+    let recs: Vec<_> = records(&log, start)
+        .collect::<Result<_, _>>()
+        .expect("records");
+    assert_eq!(recs.len(), 10_100);
+    let ran = recs.iter().filter(|r| !r.obs.is_empty()).count();
+    assert!(
+        ran > 9_000,
+        "the policy ran on {ran} ticks ({episodes} episodes)"
+    );
+}
+
+#[test]
+fn identical_runs_give_byte_identical_logs_fresh_weights() {
+    let mut policy = fresh_policy();
+    let (a, _, _) = run(400, &mut policy, None);
+    let mut policy = fresh_policy();
+    let (b, _, _) = run(400, &mut policy, None);
+    assert_eq!(a.len(), b.len());
+    assert!(
+        a == b,
+        "logs differ first at byte {:?}",
+        a.iter().zip(&b).position(|(x, y)| x != y)
+    );
+}
+
+#[test]
+fn injected_nan_puts_the_controller_into_damping_fresh_weights() {
+    let mut policy = fresh_policy();
+    let mut hal = SimHal::new(&Scene::Flat).expect("sim");
+    let mut ctl = Controller::new(ControllerConfig::new(Task::Flat, 2.0));
+    let mut rec = TickRecord::default();
+    let mut state = LowState::default();
+    for k in 0..20 {
+        hal.read(&mut state).expect("read");
+        if k == 10 {
+            state.imu.gyro_rad_s[2] = f32::NAN;
+        }
+        ctl.tick(Some(&state), &[0.0], false, &mut policy, &mut rec);
+        hal.write(&rec.command).expect("write");
+        if k < 10 {
+            assert_eq!(rec.safety, Safety::Running, "tick {k}");
+        } else {
+            assert_eq!(
+                rec.safety,
+                Safety::Damping(DampingReason::NonFiniteState(1)),
+                "tick {k}"
+            );
+            assert!(rec.command.motors.iter().all(|m| m.kp == 0.0 && m.kd > 0.0));
+        }
+    }
+}
