@@ -10,6 +10,8 @@
 //!   pool. Worlds never share mutable state and each is advanced by exactly one thread per call,
 //!   so results are bit-identical for the same seed and inputs whatever the thread count.
 
+pub mod task_obs;
+
 use std::sync::Arc;
 
 use g1_model::mjcf::{RobotOptions, Scene};

@@ -59,6 +59,46 @@ fn bytes_f64(xs: &[f64]) -> Vec<u8> {
 }
 
 impl Checkpoint {
+    /// A checkpoint with every parameter of `config` drawn uniformly from ±`scale` by a seeded
+    /// generator, identity normaliser: a stand-in for freshly initialised weights where libtorch
+    /// is not wanted (tools, tests of the file path).
+    pub fn random(config: PolicyConfig, seed: u64, scale: f32) -> Checkpoint {
+        let mut state = seed ^ 0x2545_f491_4f6c_dd1d;
+        let mut next = move || {
+            // xorshift64*, top 24 bits mapped to [-scale, scale).
+            state ^= state >> 12;
+            state ^= state << 25;
+            state ^= state >> 27;
+            let u = (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 40) as f32 / (1u64 << 24) as f32;
+            (2.0 * u - 1.0) * scale
+        };
+        let params = config
+            .param_shapes()
+            .into_iter()
+            .map(|(name, shape)| {
+                let n = shape.iter().product();
+                (
+                    name,
+                    Param {
+                        shape,
+                        data: (0..n).map(|_| next()).collect(),
+                    },
+                )
+            })
+            .collect();
+        let d = config.obs_dim();
+        Checkpoint {
+            config,
+            params,
+            obs_mean: vec![0.0; d],
+            obs_var: vec![1.0; d],
+            obs_count: 0.0,
+            ponr_window_s: None,
+            tau_star_s: None,
+            extra: BTreeMap::new(),
+        }
+    }
+
     /// The observation layout this checkpoint was built for.
     pub fn layout(&self) -> std::result::Result<Layout, String> {
         Ok(Layout::new(self.config.task()?))

@@ -1,13 +1,12 @@
 //! The `policy-export` binary: export a checkpoint, check the file, refuse a corrupt one.
-//! The checkpoint is built here from the configuration's parameter list with seeded random
-//! values (freshly initialised weights; no trained policy exists yet).
+//! The checkpoint holds seeded random weights (`Checkpoint::random`; no trained policy exists
+//! yet).
 
-use std::collections::BTreeMap;
 use std::process::Command;
 
 use g1_model::task::Task;
 use policy_export::PolicyConfig;
-use policy_export::checkpoint::{Checkpoint, Param};
+use policy_export::checkpoint::Checkpoint;
 
 fn random_checkpoint(task: Task) -> Checkpoint {
     let config = PolicyConfig {
@@ -15,38 +14,9 @@ fn random_checkpoint(task: Task) -> Checkpoint {
         head_hidden: vec![64],
         ..PolicyConfig::paper(task)
     };
-    let mut state = 0x2545_f491_4f6c_dd1du64;
-    let mut next = move || {
-        // xorshift64*, mapped to [-0.1, 0.1)
-        state ^= state >> 12;
-        state ^= state << 25;
-        state ^= state >> 27;
-        ((state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.2
-    };
-    let params: BTreeMap<String, Param> = config
-        .param_shapes()
-        .into_iter()
-        .map(|(name, shape)| {
-            let n = shape.iter().product();
-            (
-                name,
-                Param {
-                    shape,
-                    data: (0..n).map(|_| next()).collect(),
-                },
-            )
-        })
-        .collect();
-    let d = config.obs_dim();
     Checkpoint {
-        config,
-        params,
-        obs_mean: vec![0.0; d],
-        obs_var: vec![1.0; d],
-        obs_count: 0.0,
         ponr_window_s: Some((1.0, 1.5)),
-        tau_star_s: None,
-        extra: BTreeMap::new(),
+        ..Checkpoint::random(config, 1, 0.1)
     }
 }
 

@@ -161,6 +161,7 @@ impl Controller {
         rec.tick = self.tick;
         rec.t_ns = libm::round(t_s * 1e9) as u64;
         rec.state = state.copied();
+        rec.estop = estop;
         rec.obs.clear();
         rec.action = [0.0; ACTION_DIM];
         self.tick += 1;

@@ -77,6 +77,8 @@ pub struct TickRecord {
     pub t_ns: u64,
     /// The state read this tick (`None`: no fresh state).
     pub state: Option<LowState>,
+    /// Whether an e-stop was requested this tick (an input, logged for replay).
+    pub estop: bool,
     /// The observation given to the policy (empty when the policy did not run).
     pub obs: heapless::Vec<f32, MAX_OBS_DIM>,
     /// The policy's action (zeros when it did not run).
@@ -96,6 +98,7 @@ impl Default for TickRecord {
             tick: 0,
             t_ns: 0,
             state: None,
+            estop: false,
             obs: heapless::Vec::new(),
             action: [0.0; ACTION_DIM],
             command: LowCommand::default(),
@@ -346,6 +349,7 @@ mod tests {
             tick,
             t_ns: tick.wrapping_mul(33_333_333),
             state: Some(state),
+            estop: tick == 3,
             obs: heapless::Vec::from_slice(&[x; 128]).unwrap(),
             action: [x * 0.5; ACTION_DIM],
             command: LowCommand {

@@ -1,0 +1,104 @@
+//! The `runtime` binary on the sim backend with policies exported from seeded random weights
+//! (no trained policy exists yet): identical runs give byte-identical logs, replay verifies
+//! them, and a swapped policy or a truncated log is refused with a clear message.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use g1_model::task::Task;
+use policy_export::{Checkpoint, PolicyConfig, onnx};
+
+fn export(seed: u64, path: &Path) {
+    let config = PolicyConfig {
+        layers: 1,
+        head_hidden: vec![128],
+        ..PolicyConfig::paper(Task::BoxJump)
+    };
+    onnx::export_to_file(&Checkpoint::random(config, seed, 0.05), path).expect("export");
+}
+
+fn runtime(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_runtime"))
+        .env_remove("LD_LIBRARY_PATH")
+        .env("RUST_BACKTRACE", "0")
+        .args(args)
+        .output()
+        .expect("run runtime")
+}
+
+#[test]
+fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
+    let dir = std::env::temp_dir().join(format!("tracc-runtime-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let (policy, other) = (dir.join("p.onnx"), dir.join("q.onnx"));
+    export(1, &policy);
+    export(2, &other);
+    let logs = [dir.join("a.log"), dir.join("b.log")];
+    for log in &logs {
+        let out = runtime(&[
+            "--backend".as_ref(),
+            "sim".as_ref(),
+            "--task".as_ref(),
+            "box-jump".as_ref(),
+            "--policy".as_ref(),
+            policy.as_os_str(),
+            "--tau".as_ref(),
+            "0.5".as_ref(),
+            "--duration".as_ref(),
+            "2".as_ref(),
+            "--log".as_ref(),
+            log.as_os_str(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(String::from_utf8_lossy(&out.stdout).contains("60 records"));
+    }
+    let a = std::fs::read(&logs[0]).expect("log");
+    assert!(
+        a == std::fs::read(&logs[1]).expect("log"),
+        "two identical runs wrote different logs"
+    );
+
+    let out = runtime(&[
+        "replay".as_ref(),
+        logs[0].as_os_str(),
+        "--policy".as_ref(),
+        policy.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("60 ticks"));
+
+    let out = runtime(&[
+        "replay".as_ref(),
+        logs[0].as_os_str(),
+        "--policy".as_ref(),
+        other.as_os_str(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("is not the policy"),
+        "{err}"
+    );
+
+    let cut = dir.join("cut.log");
+    std::fs::write(&cut, &a[..a.len() * 2 / 3]).expect("write");
+    let out = runtime(&[
+        "replay".as_ref(),
+        cut.as_os_str(),
+        "--policy".as_ref(),
+        policy.as_os_str(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("truncated in record") && err.contains("verified"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
