@@ -8,19 +8,24 @@
 //! - [`Hal`]: one fallible `read` and one fallible `write` per tick into caller-owned buffers
 //!   (embedded-hal style), with a small `Copy` error type;
 //! - [`unitree`]: Unitree's CRC32 over the C layout of `LowCmd_` / `LowState_` (golden vectors);
-//! - backends in modules behind features: [`sim`] (feature `sim`: the MuJoCo world in-process,
-//!   the motor PD at 240 Hz).
+//! - backends in modules behind features: `sim` (feature `sim`: the MuJoCo world in-process,
+//!   the motor PD at 240 Hz) and `shm` (feature `shm`: another process over iceoryx2 shared
+//!   memory, zero-copy `repr(C)` payloads).
 //!
 //! [`conformance`] is the one test suite every backend must pass.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 
 pub mod conformance;
+#[cfg(feature = "shm")]
+pub mod shm;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod unitree;
 
 use g1_model::NUM_JOINTS;
+#[cfg(feature = "shm")]
+use iceoryx2::prelude::ZeroCopySend;
 
 /// Why a backend call failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -54,6 +59,7 @@ impl core::error::Error for HalError {}
 /// One motor's measured state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct MotorState {
     /// Joint position, rad.
@@ -67,6 +73,7 @@ pub struct MotorState {
 /// The pelvis IMU.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct ImuState {
     /// Orientation in the world, quaternion **wxyz** (Unitree's `IMUState_.quaternion` order).
@@ -80,6 +87,7 @@ pub struct ImuState {
 /// Pelvis position and velocity: exact in simulation, from a state estimator on the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct BaseEstimate {
     /// Pelvis origin in the world, m.
@@ -93,6 +101,7 @@ pub struct BaseEstimate {
 /// The robot's low-level state for one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct LowState {
     /// Monotonic counter of the state source (increments every published state).
@@ -107,10 +116,33 @@ pub struct LowState {
     pub base: BaseEstimate,
 }
 
+/// Task observations from the robot side (perception on a robot, the world in simulation):
+/// the task block of the observation, for the state of the same tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
+#[repr(C)]
+pub struct TaskState {
+    /// The state tick these observations belong to.
+    pub tick: u64,
+    /// Number of values used.
+    pub len: u32,
+    /// The task block (first `len` values).
+    pub values: [f32; 16],
+}
+
+impl TaskState {
+    /// The used values.
+    pub fn block(&self) -> &[f32] {
+        &self.values[..(self.len as usize).min(16)]
+    }
+}
+
 /// Command mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
-#[repr(u32)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
+#[repr(C)]
 pub enum Mode {
     /// Motors unpowered (zero torque).
     #[default]
@@ -122,6 +154,7 @@ pub enum Mode {
 /// One motor's command (Unitree `MotorCmd_`): τ = kp·(q* − q) + kd·(dq* − dq) + τ_ff.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct MotorCommand {
     /// Position target, rad.
@@ -139,6 +172,7 @@ pub struct MotorCommand {
 /// The command for one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct LowCommand {
     /// The state tick this command answers (lets a lockstep peer match them).

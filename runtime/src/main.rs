@@ -3,6 +3,9 @@
 //! - `runtime --backend sim --task T --policy P.onnx --tau S --duration S --log run.log`:
 //!   run the 30 Hz loop against the in-process MuJoCo world (lockstep: deterministic), logging
 //!   every tick. Without `--reference` the reference is the default standing pose.
+//! - `runtime --backend shm --link NAME …`: the same loop over iceoryx2 shared memory, against
+//!   `runtime sim-server --task T --link NAME` (a MuJoCo world served in lockstep) or a robot
+//!   bridge.
 //! - `runtime replay LOG --policy P.onnx`: re-run the controller on the logged states and check
 //!   that every command is bit-identical.
 
@@ -13,8 +16,9 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use g1_model::mjcf::{Scene, Task};
 use g1_sim::task_obs::TaskObserver;
+use hal::shm::{ShmHal, ShmRobot, serve_lockstep};
 use hal::sim::SimHal;
-use hal::{Hal, LowState};
+use hal::{Hal, LowCommand, LowState};
 use policy_export::{OnnxPolicy, SessionOptions};
 use runtime::controller::{Controller, ControllerConfig};
 use runtime::log::{LogMeta, LogWriter, Safety, TickRecord, decode_header, records};
@@ -64,10 +68,28 @@ struct RunArgs {
     /// Tick log to write.
     #[arg(long)]
     log: Option<PathBuf>,
+    /// Shared-memory link name (`--backend shm`).
+    #[arg(long, default_value = "g1")]
+    link: String,
+    /// Lockstep shm: how long a read waits for the next state, ms.
+    #[arg(long, default_value_t = 100)]
+    state_timeout_ms: u64,
 }
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Serve a MuJoCo task scene over shared memory in lockstep, as a robot would.
+    SimServer {
+        /// Task scene.
+        #[arg(long, default_value = "flat")]
+        task: Task,
+        /// Link name.
+        #[arg(long, default_value = "g1")]
+        link: String,
+        /// Exit after this long without a command, s.
+        #[arg(long, default_value_t = 5.0)]
+        idle_timeout: f64,
+    },
     /// Re-run the controller on a log's states and verify every command bit for bit.
     Replay {
         /// The log.
@@ -90,6 +112,11 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Some(Cmd::Replay { log, policy }) => replay(&log, &policy),
+        Some(Cmd::SimServer {
+            task,
+            link,
+            idle_timeout,
+        }) => sim_server(task, &link, idle_timeout),
         None => run(&cli.run),
     }
 }
@@ -100,11 +127,6 @@ fn run(args: &RunArgs) -> Result<()> {
             "--reference: reading reference motion files is not built yet (the motion issue); omit it to track the standing pose"
         );
     }
-    let Backend::Sim = args.backend else {
-        bail!(
-            "--backend shm: the iceoryx2 shared-memory backend is not built yet; use --backend sim"
-        );
-    };
     let policy_path = args.policy.as_ref().context("--policy is required")?;
     let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
     if policy.task() != args.task {
@@ -116,6 +138,10 @@ fn run(args: &RunArgs) -> Result<()> {
         );
     }
     let log_path = args.log.as_ref().context("--log is required")?;
+    let backend = match args.backend {
+        Backend::Sim => "sim",
+        Backend::Shm => "shm",
+    };
     let meta = LogMeta {
         task: args
             .task
@@ -128,15 +154,23 @@ fn run(args: &RunArgs) -> Result<()> {
             .map_err(|_| anyhow::anyhow!("sha256"))?,
         tau_s: args.tau,
         control_dt_s: g1_model::CONTROL_DT_S,
-        backend: "sim"
+        backend: backend
             .try_into()
             .map_err(|_| anyhow::anyhow!("backend name"))?,
     };
+    let mut link = match args.backend {
+        Backend::Sim => {
+            let hal = SimHal::new(&Scene::default_for(args.task))?;
+            let obs = TaskObserver::new(args.task, hal.world().data().model())?;
+            Link::Sim(Box::new((hal, obs)))
+        }
+        Backend::Shm => Link::Shm(Box::new(
+            ShmHal::open(&args.link)?
+                .lockstep(std::time::Duration::from_millis(args.state_timeout_ms)),
+        )),
+    };
     let file = File::create(log_path).with_context(|| format!("create {}", log_path.display()))?;
     let mut log = LogWriter::new(file, &meta)?;
-
-    let mut hal = SimHal::new(&Scene::default_for(args.task))?;
-    let mut task_obs = TaskObserver::new(args.task, hal.world().data().model())?;
     let mut ctl = Controller::new(ControllerConfig::new(args.task, args.tau));
     let mut task_block = [0f32; g1_model::contract::MAX_TASK_DIM];
     let task_block = &mut task_block[..ctl.layout().task_dim()];
@@ -145,26 +179,87 @@ fn run(args: &RunArgs) -> Result<()> {
     let ticks = (args.duration / g1_model::CONTROL_DT_S).round() as u64;
     let mut entered = None;
     for _ in 0..ticks {
-        let fresh = hal.read(&mut state).ok().map(|()| &state);
-        task_obs.write(hal.world(), task_block)?;
-        ctl.tick(fresh, task_block, false, &mut policy, &mut rec);
-        if let Err(e) = hal.write(&rec.command) {
-            bail!("tick {}: the backend refused the command: {e}", rec.tick);
-        }
+        let fresh = link.read(&mut state, task_block)?;
+        ctl.tick(
+            fresh.then_some(&state),
+            task_block,
+            false,
+            &mut policy,
+            &mut rec,
+        );
+        link.write(&rec.command, rec.tick)?;
         log.write(&rec)?;
         if let (None, Safety::Damping(reason)) = (entered, rec.safety) {
             entered = Some((rec.tick, reason));
         }
     }
     println!(
-        "runtime: {} ticks of `{}` at 30 Hz in the sim backend, τ = {} s",
-        ticks, args.task, args.tau
+        "runtime: {ticks} ticks of `{}` at 30 Hz in the {backend} backend, τ = {} s",
+        args.task, args.tau
     );
     match entered {
         None => println!("  safety: running throughout"),
         Some((tick, reason)) => println!("  safety: damping from tick {tick} ({reason:?})"),
     }
     println!("  log: {} ({} records)", log_path.display(), log.records());
+    Ok(())
+}
+
+/// Where states come from: the in-process world, or shared memory.
+enum Link {
+    Sim(Box<(SimHal, TaskObserver)>),
+    Shm(Box<ShmHal>),
+}
+
+impl Link {
+    /// Read the state and the task block; `Ok(false)` when no fresh state came (the watchdog's
+    /// business).
+    fn read(&mut self, state: &mut LowState, task_block: &mut [f32]) -> Result<bool> {
+        match self {
+            Link::Sim(sim) => {
+                let (hal, obs) = &mut **sim;
+                let fresh = hal.read(state).is_ok();
+                obs.write(hal.world(), task_block)?;
+                Ok(fresh)
+            }
+            Link::Shm(hal) => {
+                let fresh = hal.read(state).is_ok();
+                let block = hal.task_block();
+                if block.len() == task_block.len() {
+                    task_block.copy_from_slice(block);
+                }
+                Ok(fresh)
+            }
+        }
+    }
+
+    fn write(&mut self, cmd: &LowCommand, tick: u64) -> Result<()> {
+        let r = match self {
+            Link::Sim(sim) => sim.0.write(cmd),
+            Link::Shm(hal) => hal.write(cmd),
+        };
+        r.map_err(|e| anyhow::anyhow!("tick {tick}: the backend refused the command: {e}"))
+    }
+}
+
+fn sim_server(task: Task, link: &str, idle_timeout_s: f64) -> Result<()> {
+    let mut hal = SimHal::new(&Scene::default_for(task))?;
+    let mut obs = TaskObserver::new(task, hal.world().data().model())?;
+    let end = ShmRobot::open(link)?;
+    let dim = g1_model::contract::Layout::new(task).task_dim();
+    println!("sim-server: `{task}` on link `{link}` (lockstep)");
+    let served = serve_lockstep(
+        &mut hal,
+        &end,
+        |hal, values| match obs.write(hal.world(), &mut values[..dim]) {
+            Ok(()) => dim as u32,
+            Err(_) => 0,
+        },
+        std::time::Duration::from_secs_f64(idle_timeout_s),
+        || false,
+    )
+    .map_err(|e| anyhow::anyhow!("sim-server: {e}"))?;
+    println!("sim-server: served {served} commands, then idle for {idle_timeout_s} s: exiting");
     Ok(())
 }
 
