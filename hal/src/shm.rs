@@ -1,23 +1,27 @@
-//! The shared-memory backend: states and commands cross process boundaries over iceoryx2
-//! publish-subscribe services, zero-copy, as the `repr(C)` types of this crate.
+//! The shared-memory backend: states and commands cross process boundaries over iceoryx2,
+//! zero-copy, as the `repr(C)` types of this crate.
 //!
-//! A link `NAME` has three services: `tracc/NAME/state` ([`LowState`]) and `tracc/NAME/task`
-//! ([`TaskState`], the task block observed with it), both published by the robot side, and
-//! `tracc/NAME/command` ([`LowCommand`]), published by the controller. [`ShmHal`] is
-//! the controller's end; [`ShmRobot`] is the robot's end (the sim server, a robot bridge).
-//! Each subscriber keeps a small buffer and the reader takes the newest sample, so a slow reader
-//! never sees stale data first. Opening a link first removes the shared-memory resources of dead
-//! nodes (a killed process leaves its files in `/dev/shm`), so a crash never blocks the next start.
+//! A link `NAME` is two iceoryx2 **blackboards** (latest-value stores in shared memory):
+//! `tracc/NAME/robot`, written by the robot side (the sim server, a hardware bridge) with the
+//! newest [`LowState`] and the task block observed with it ([`TaskState`]) in one slot, and
+//! `tracc/NAME/controller`, written by the controller with the newest [`LowCommand`]. Every slot
+//! carries a sequence number (0 = never written), so a reader knows a value is new without
+//! trusting the payload. Latest-value semantics is what a control loop wants (a slow reader never
+//! works through a backlog), and updating or reading a slot allocates nothing, unlike iceoryx2
+//! 0.10's publish-subscribe loans (one `Arc` per sample).
 //!
-//! Peers are trusted processes of this project: payloads are used in place after the usual
-//! finiteness checks, with no further validation of the enum field.
+//! Each side creates its own board and opens its peer's (waiting for it to appear). Opening a link
+//! first removes the shared-memory resources of dead nodes, so a process killed with SIGKILL
+//! never blocks the next start. Peers are trusted processes of this project: payloads are used in
+//! place after the finiteness checks, the enum field is not re-validated.
 
 use core::fmt::Debug;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::writer::{EntryHandleMut, Writer};
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::blackboard::PortFactory;
 
 use crate::{Hal, HalError, LowCommand, LowState, TaskState};
 
@@ -37,6 +41,30 @@ fn err(what: &str, e: impl Debug) -> ShmError {
     ShmError(format!("{what}: {e:?}"))
 }
 
+/// The robot side's slot: the newest state and the task block observed with it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct RobotSlot {
+    /// Publication counter (0: never written).
+    pub seq: u64,
+    /// The state.
+    pub state: LowState,
+    /// The task block for this state.
+    pub task: TaskState,
+}
+
+/// The controller's slot: the newest command.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct CommandSlot {
+    /// Publication counter (0: never written).
+    pub seq: u64,
+    /// The command.
+    pub command: LowCommand,
+}
+
+const KEY: u64 = 0;
+
 /// Remove the resources of dead iceoryx2 nodes (e.g. a process killed with SIGKILL).
 /// Returns how many dead nodes were cleaned.
 pub fn remove_stale_resources() -> Result<usize, ShmError> {
@@ -53,17 +81,26 @@ pub fn remove_stale_resources() -> Result<usize, ShmError> {
     Ok(cleaned)
 }
 
-/// One end of a link: publishes `Tx`, subscribes to `Rx`.
-struct End<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static> {
+/// One side of a link: writes `Own` into its board, reads `Peer` from the other side's.
+struct Side<
+    Own: Copy + ZeroCopySend + Debug + Default + 'static,
+    Peer: Copy + ZeroCopySend + Debug + 'static,
+> {
+    out: EntryHandleMut<ipc::Service, u64, Own>,
+    inp: EntryHandle<ipc::Service, u64, Peer>,
+    _writer: Writer<ipc::Service, u64>,
+    _reader: Reader<ipc::Service, u64>,
+    _own: PortFactory<ipc::Service, u64>,
+    _peer: PortFactory<ipc::Service, u64>,
     _node: Node<ipc::Service>,
-    tx: Publisher<ipc::Service, Tx, ()>,
-    rx: Subscriber<ipc::Service, Rx, ()>,
 }
 
-impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static>
-    End<Tx, Rx>
+impl<
+    Own: Copy + ZeroCopySend + Debug + Default + 'static,
+    Peer: Copy + ZeroCopySend + Debug + 'static,
+> Side<Own, Peer>
 {
-    fn open(link: &str, tx: &str, rx: &str) -> Result<Self, ShmError> {
+    fn open(link: &str, own: &str, peer: &str, wait: Duration) -> Result<Self, ShmError> {
         // iceoryx2 warns about its absent config file on every start; keep errors only unless
         // the user asks for more (IOX2_LOG_LEVEL).
         set_log_level_from_env_or(LogLevel::Error);
@@ -72,91 +109,93 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| err("creating node", e))?;
-        let service = |suffix: &str| -> Result<ServiceName, ShmError> {
-            format!("tracc/{link}/{suffix}")
+        let name = |board: &str| -> Result<ServiceName, ShmError> {
+            format!("tracc/{link}/{board}")
                 .as_str()
                 .try_into()
                 .map_err(|e| err("service name", e))
         };
-        let tx_service = node
-            .service_builder(&service(tx)?)
-            .publish_subscribe::<Tx>()
-            .subscriber_max_buffer_size(4)
-            .history_size(1)
-            .open_or_create()
-            .map_err(|e| err(tx, e))?;
-        let rx_service = node
-            .service_builder(&service(rx)?)
-            .publish_subscribe::<Rx>()
-            .subscriber_max_buffer_size(4)
-            .history_size(1)
-            .open_or_create()
-            .map_err(|e| err(rx, e))?;
-        let tx = tx_service
-            .publisher_builder()
+        let own_board = node
+            .service_builder(&name(own)?)
+            .blackboard_creator::<u64>()
+            .add::<Own>(KEY, Own::default())
             .create()
-            .map_err(|e| err("publisher", e))?;
-        let rx = rx_service
-            .subscriber_builder()
-            .buffer_size(4)
+            .map_err(|e| {
+                err(
+                    &format!(
+                        "creating tracc/{link}/{own} (is another process using link `{link}`?)"
+                    ),
+                    e,
+                )
+            })?;
+        let writer = own_board
+            .writer_builder()
             .create()
-            .map_err(|e| err("subscriber", e))?;
-        Ok(End {
+            .map_err(|e| err("writer", e))?;
+        let out = writer
+            .entry::<Own>(&KEY)
+            .map_err(|e| err("writer entry", e))?;
+        let deadline = Instant::now() + wait;
+        let peer_board = loop {
+            match node
+                .service_builder(&name(peer)?)
+                .blackboard_opener::<u64>()
+                .open()
+            {
+                Ok(b) => break b,
+                Err(e) if Instant::now() >= deadline => {
+                    return Err(err(
+                        &format!("no peer on tracc/{link}/{peer} within {wait:?}"),
+                        e,
+                    ));
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(5)),
+            }
+        };
+        let reader = peer_board
+            .reader_builder()
+            .create()
+            .map_err(|e| err("reader", e))?;
+        let inp = reader
+            .entry::<Peer>(&KEY)
+            .map_err(|e| err("reader entry", e))?;
+        Ok(Side {
+            out,
+            inp,
+            _writer: writer,
+            _reader: reader,
+            _own: own_board,
+            _peer: peer_board,
             _node: node,
-            tx,
-            rx,
         })
-    }
-
-    fn send(&self, value: Tx) -> Result<(), HalError> {
-        let sample = self.tx.loan_uninit().map_err(|_| HalError::Backend)?;
-        sample
-            .write_payload(value)
-            .send()
-            .map_err(|_| HalError::Disconnected)?;
-        Ok(())
-    }
-
-    /// The newest sample, if any arrived since the last call.
-    fn newest(&self, out: &mut Rx) -> Result<bool, HalError> {
-        let mut got = false;
-        while let Some(sample) = self.rx.receive().map_err(|_| HalError::Disconnected)? {
-            *out = *sample;
-            got = true;
-        }
-        Ok(got)
     }
 }
 
 /// The controller's end of a link.
 pub struct ShmHal {
-    end: End<LowCommand, LowState>,
-    task: End<LowCommand, TaskState>,
-    newest: Option<LowState>,
-    last_read_tick: Option<u64>,
-    last_task: TaskState,
-    task_received: bool,
+    side: Side<CommandSlot, RobotSlot>,
+    seq: u64,
+    last_seen: u64,
+    last: RobotSlot,
     lockstep: Option<Duration>,
 }
 
 impl core::fmt::Debug for ShmHal {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("ShmHal")
-            .field("last_read_tick", &self.last_read_tick)
+            .field("last_seen", &self.last_seen)
             .finish()
     }
 }
 
 impl ShmHal {
-    /// Open (or create) the link `name`.
-    pub fn open(name: &str) -> Result<ShmHal, ShmError> {
+    /// Open the link `name`, waiting up to `wait` for the robot side to appear.
+    pub fn open(name: &str, wait: Duration) -> Result<ShmHal, ShmError> {
         Ok(ShmHal {
-            end: End::open(name, "command", "state")?,
-            task: End::open(name, "task_ack", "task")?,
-            newest: None,
-            last_read_tick: None,
-            last_task: TaskState::default(),
-            task_received: false,
+            side: Side::open(name, "controller", "robot", wait)?,
+            seq: 0,
+            last_seen: 0,
+            last: RobotSlot::default(),
             lockstep: None,
         })
     }
@@ -171,155 +210,137 @@ impl ShmHal {
 
     /// The task block published with the state last read (empty before the first).
     pub fn task_block(&self) -> &[f32] {
-        self.last_task.block()
+        self.last.task.block()
     }
 
-    fn poll_task(&mut self) {
-        let mut t = self.last_task;
-        if self.task.newest(&mut t).unwrap_or(false) {
-            self.last_task = t;
-            self.task_received = true;
+    fn poll(&mut self) -> bool {
+        let slot = *self.side.inp.get();
+        if slot.seq > self.last_seen {
+            self.last = slot;
+            self.last_seen = slot.seq;
+            true
+        } else {
+            false
         }
-    }
-
-    /// Whether the task block of state `tick` has arrived.
-    fn task_for(&self, tick: u64) -> bool {
-        self.task_received && self.last_task.tick == tick
-    }
-
-    fn poll(&mut self) -> Result<bool, HalError> {
-        let mut s = self.newest.unwrap_or_default();
-        if self.end.newest(&mut s)? {
-            self.newest = Some(s);
-        }
-        Ok(match (self.newest, self.last_read_tick) {
-            (Some(s), Some(t)) => s.tick > t,
-            (Some(_), None) => true,
-            (None, _) => false,
-        })
     }
 }
 
 impl Hal for ShmHal {
     fn read(&mut self, state: &mut LowState) -> Result<(), HalError> {
-        let mut fresh = self.poll()?;
+        let mut fresh = self.poll();
         if let Some(timeout) = self.lockstep {
-            let deadline = std::time::Instant::now() + timeout;
-            while !fresh && std::time::Instant::now() < deadline {
+            let deadline = Instant::now() + timeout;
+            while !fresh && Instant::now() < deadline {
                 std::thread::sleep(Duration::from_millis(1));
-                fresh = self.poll()?;
+                fresh = self.poll();
             }
         }
-        match (fresh, self.newest) {
-            (true, Some(s)) => {
-                self.last_read_tick = Some(s.tick);
-                *state = s;
-                self.poll_task();
-                if let Some(timeout) = self.lockstep {
-                    // The task block is published just before the state; it may land a moment
-                    // later on its own service. Lockstep waits for the one of this tick.
-                    let deadline = std::time::Instant::now() + timeout;
-                    while !self.task_for(s.tick) && std::time::Instant::now() < deadline {
-                        std::thread::sleep(Duration::from_millis(1));
-                        self.poll_task();
-                    }
-                }
-                Ok(())
-            }
-            _ => Err(HalError::NoData),
+        if !fresh {
+            return Err(HalError::NoData);
         }
+        *state = self.last.state;
+        Ok(())
     }
 
     fn write(&mut self, cmd: &LowCommand) -> Result<(), HalError> {
         if !cmd.is_finite() {
             return Err(HalError::InvalidCommand);
         }
-        self.end.send(*cmd)
+        self.seq += 1;
+        self.side.out.update_with_copy(CommandSlot {
+            seq: self.seq,
+            command: *cmd,
+        });
+        Ok(())
     }
 }
 
 /// The robot's end of a link (the sim server, a hardware bridge).
 pub struct ShmRobot {
-    end: End<LowState, LowCommand>,
-    task: End<TaskState, LowCommand>,
+    side: Side<RobotSlot, CommandSlot>,
+    seq: u64,
+    last_seen: u64,
 }
 
 impl core::fmt::Debug for ShmRobot {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("ShmRobot").finish()
+        f.debug_struct("ShmRobot").field("seq", &self.seq).finish()
     }
 }
 
 impl ShmRobot {
-    /// Open (or create) the link `name`.
-    pub fn open(name: &str) -> Result<ShmRobot, ShmError> {
+    /// Open the link `name`, waiting up to `wait` for the controller to appear.
+    pub fn open(name: &str, wait: Duration) -> Result<ShmRobot, ShmError> {
         Ok(ShmRobot {
-            end: End::open(name, "state", "command")?,
-            task: End::open(name, "task", "task_ack")?,
+            side: Side::open(name, "robot", "controller", wait)?,
+            seq: 0,
+            last_seen: 0,
         })
     }
-    /// Publish a state.
-    pub fn publish(&self, state: &LowState) -> Result<(), HalError> {
-        self.end.send(*state)
+    /// Publish a state with the task block observed with it.
+    pub fn publish(&mut self, state: &LowState, task: &TaskState) {
+        self.seq += 1;
+        self.side.out.update_with_copy(RobotSlot {
+            seq: self.seq,
+            state: *state,
+            task: *task,
+        });
     }
-    /// Publish the task block observed with a state.
-    pub fn publish_task(&self, task: &TaskState) -> Result<(), HalError> {
-        self.task.send(*task)
-    }
-    /// The newest command received since the last call, if any.
-    pub fn newest_command(&self, out: &mut LowCommand) -> Result<bool, HalError> {
-        self.end.newest(out)
+    /// The newest command, if one arrived since the last call.
+    pub fn newest_command(&mut self) -> Option<LowCommand> {
+        let slot = *self.side.inp.get();
+        if slot.seq > self.last_seen {
+            self.last_seen = slot.seq;
+            Some(slot.command)
+        } else {
+            None
+        }
     }
 }
 
 /// Serve a robot-side [`Hal`] (e.g. the simulator) over a link in **lockstep**: publish the
 /// state and task block, wait for the command answering that state's tick, apply it (one control
-/// period), repeat — deterministic, for replay and tests. Stops when `stop` returns true or when
-/// no command arrives for `idle_timeout` (the controller is gone).
+/// period), repeat — deterministic, for replay and tests. Stops after `max_commands`, when
+/// `stop` returns true, or when no command arrives for `idle_timeout` (the controller is gone).
+/// Returns the commands served.
 pub fn serve_lockstep<R: Hal>(
     robot: &mut R,
-    link: &ShmRobot,
+    link: &mut ShmRobot,
     mut task_block: impl FnMut(&R, &mut [f32; 16]) -> u32,
     idle_timeout: Duration,
+    max_commands: u64,
     mut stop: impl FnMut() -> bool,
 ) -> Result<u64, HalError> {
     let mut state = LowState::default();
     let mut served = 0;
-    loop {
+    while served < max_commands {
         robot.read(&mut state)?;
         let mut task = TaskState {
             tick: state.tick,
             ..Default::default()
         };
         task.len = task_block(robot, &mut task.values);
-        link.publish_task(&task)?;
-        link.publish(&state)?;
-        let deadline = std::time::Instant::now() + idle_timeout;
-        let mut cmd = LowCommand::default();
-        let mut polls = 0u32;
-        loop {
+        link.publish(&state, &task);
+        let deadline = Instant::now() + idle_timeout;
+        let cmd = loop {
             if stop() {
                 return Ok(served);
             }
-            if link.newest_command(&mut cmd)? && cmd.tick == state.tick {
-                break;
+            if let Some(cmd) = link.newest_command()
+                && cmd.tick == state.tick
+            {
+                break cmd;
             }
-            if std::time::Instant::now() >= deadline {
+            if Instant::now() >= deadline {
                 return Ok(served);
             }
-            // A controller that connects late has missed the first publication: repeat the
-            // state every 5 ms until it answers (it ignores ticks it has already read).
-            polls += 1;
-            if polls.is_multiple_of(25) {
-                link.publish_task(&task)?;
-                link.publish(&state)?;
-            }
             std::thread::sleep(Duration::from_micros(200));
-        }
+        };
         match robot.write(&cmd) {
             Ok(()) | Err(HalError::InvalidCommand) => {}
             Err(e) => return Err(e),
         }
         served += 1;
     }
+    Ok(served)
 }

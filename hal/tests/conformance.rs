@@ -30,20 +30,21 @@ fn shm_backend_conforms() {
         let (robot_link, flag) = (link.clone(), Arc::clone(&stop));
         std::thread::spawn(move || {
             let mut sim = hal::sim::SimHal::new(&Scene::default_for(Task::Flat)).expect("sim");
-            let end = ShmRobot::open(&robot_link).expect("robot end");
+            let mut end = ShmRobot::open(&robot_link, Duration::from_secs(10)).expect("robot end");
             let _ = serve_lockstep(
                 &mut sim,
-                &end,
+                &mut end,
                 |_, v| {
                     v[0] = 0.0;
                     1
                 },
                 Duration::from_secs(5),
+                u64::MAX,
                 || flag.load(Ordering::Relaxed),
             );
         });
         Guarded {
-            hal: ShmHal::open(&link)
+            hal: ShmHal::open(&link, Duration::from_secs(10))
                 .expect("controller end")
                 .lockstep(Duration::from_secs(2)),
             stop,

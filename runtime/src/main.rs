@@ -165,7 +165,7 @@ fn run(args: &RunArgs) -> Result<()> {
             Link::Sim(Box::new((hal, obs)))
         }
         Backend::Shm => Link::Shm(Box::new(
-            ShmHal::open(&args.link)?
+            ShmHal::open(&args.link, std::time::Duration::from_secs(10))?
                 .lockstep(std::time::Duration::from_millis(args.state_timeout_ms)),
         )),
     };
@@ -245,17 +245,18 @@ impl Link {
 fn sim_server(task: Task, link: &str, idle_timeout_s: f64) -> Result<()> {
     let mut hal = SimHal::new(&Scene::default_for(task))?;
     let mut obs = TaskObserver::new(task, hal.world().data().model())?;
-    let end = ShmRobot::open(link)?;
+    let mut end = ShmRobot::open(link, std::time::Duration::from_secs_f64(idle_timeout_s))?;
     let dim = g1_model::contract::Layout::new(task).task_dim();
     println!("sim-server: `{task}` on link `{link}` (lockstep)");
     let served = serve_lockstep(
         &mut hal,
-        &end,
+        &mut end,
         |hal, values| match obs.write(hal.world(), &mut values[..dim]) {
             Ok(()) => dim as u32,
             Err(_) => 0,
         },
         std::time::Duration::from_secs_f64(idle_timeout_s),
+        u64::MAX,
         || false,
     )
     .map_err(|e| anyhow::anyhow!("sim-server: {e}"))?;

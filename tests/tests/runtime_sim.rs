@@ -1,6 +1,7 @@
-//! The controller on the in-process MuJoCo backend with an ONNX policy exported from freshly
-//! initialised weights (no trained policy exists yet): no Rust heap allocation in steady state,
-//! byte-identical logs for identical runs, and damping on an injected NaN.
+//! The controller on the in-process MuJoCo backend and on the shared-memory backend, with an
+//! ONNX policy exported from freshly initialised weights (no trained policy exists yet): no Rust
+//! heap allocation in steady state, byte-identical logs for identical runs, and damping on an
+//! injected NaN.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -152,4 +153,75 @@ fn injected_nan_puts_the_controller_into_damping_fresh_weights() {
             assert!(rec.command.motors.iter().all(|m| m.kp == 0.0 && m.kd > 0.0));
         }
     }
+}
+
+#[test]
+fn ten_thousand_ticks_without_heap_allocation_shm_backend_fresh_weights() {
+    use hal::shm::{ShmHal, ShmRobot, serve_lockstep};
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    let mut policy = fresh_policy();
+    let link = format!("alloc_{}", std::process::id());
+    let stop = Arc::new(AtomicBool::new(false));
+    let (server_link, flag) = (link.clone(), Arc::clone(&stop));
+    // The robot end runs in a thread of this process, so its allocations would count too.
+    let server = std::thread::spawn(move || {
+        let mut sim = SimHal::new(&Scene::Flat).expect("sim");
+        let start = sim.world().state();
+        let mut end = ShmRobot::open(&server_link, Duration::from_secs(10)).expect("robot end");
+        let mut served = 0u64;
+        // Episodes of 60 ticks (2 s): the untrained policy falls before their end.
+        while !flag.load(Ordering::Relaxed) {
+            served += serve_lockstep(
+                &mut sim,
+                &mut end,
+                |_, v| {
+                    v[0] = 0.0;
+                    1
+                },
+                Duration::from_secs(5),
+                60,
+                || flag.load(Ordering::Relaxed),
+            )
+            .expect("serve");
+            sim.world_mut().reset(&start).expect("reset");
+        }
+        served
+    });
+    let mut hal = ShmHal::open(&link, Duration::from_secs(10))
+        .expect("controller end")
+        .lockstep(Duration::from_secs(5));
+    let mut ctl = Controller::new(ControllerConfig::new(Task::Flat, 2.0));
+    let mut rec = TickRecord::default();
+    let mut state = LowState::default();
+    let mut ran = 0;
+    for k in 0..10_100 {
+        if k == 100 {
+            ALLOCS.store(0, Ordering::SeqCst);
+            COUNTING.store(true, Ordering::SeqCst);
+        }
+        let got = hal.read(&mut state).ok().map(|()| &state);
+        ctl.tick(got, hal.task_block(), false, &mut policy, &mut rec);
+        hal.write(&rec.command).expect("write");
+        if !rec.obs.is_empty() {
+            ran += 1;
+        }
+        if rec.safety != Safety::Running {
+            // A fresh controller (no allocation); the server keeps stepping the fallen robot.
+            ctl = Controller::new(ControllerConfig::new(Task::Flat, 2.0));
+        }
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    let allocs = ALLOCS.load(Ordering::SeqCst);
+    stop.store(true, Ordering::Relaxed);
+    let served = server.join().expect("server thread");
+    assert_eq!(
+        allocs, 0,
+        "Rust heap allocations over 10,000 steady-state shm ticks (both ends)"
+    );
+    assert!(
+        served >= 10_000 && ran > 5_000,
+        "served {served}, policy ran {ran}"
+    );
 }
