@@ -344,3 +344,43 @@ pub fn serve_lockstep<R: Hal>(
     }
     Ok(served)
 }
+
+/// Serve a robot-side [`Hal`] over a link in **real time**: every `period` (absolute
+/// deadlines, no drift) apply the newest command — damping (kd 8) until the first one arrives —
+/// advance one control period, publish the state and task block. Stops after `duration` or when
+/// `stop` returns true. Returns the periods served.
+pub fn serve_realtime<R: Hal>(
+    robot: &mut R,
+    link: &mut ShmRobot,
+    mut task_block: impl FnMut(&R, &mut [f32; 16]) -> u32,
+    period: Duration,
+    duration: Duration,
+    mut stop: impl FnMut() -> bool,
+) -> Result<u64, HalError> {
+    let mut state = LowState::default();
+    let mut cmd = LowCommand::damping(0, 8.0);
+    let start = Instant::now();
+    let mut n: u64 = 0;
+    while !stop() && start.elapsed() < duration {
+        robot.read(&mut state)?;
+        let mut task = TaskState {
+            tick: state.tick,
+            ..Default::default()
+        };
+        task.len = task_block(robot, &mut task.values);
+        link.publish(&state, &task);
+        n += 1;
+        let deadline = start + period.mul_f64(n as f64);
+        if let Some(sleep) = deadline.checked_duration_since(Instant::now()) {
+            std::thread::sleep(sleep);
+        }
+        if let Some(c) = link.newest_command() {
+            cmd = c;
+        }
+        match robot.write(&cmd) {
+            Ok(()) | Err(HalError::InvalidCommand) => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}

@@ -9,6 +9,8 @@
 //! - `runtime replay LOG --policy P.onnx`: re-run the controller on the logged states and check
 //!   that every command is bit-identical.
 
+mod bench;
+
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
@@ -74,6 +76,11 @@ struct RunArgs {
     /// Lockstep shm: how long a read waits for the next state, ms.
     #[arg(long, default_value_t = 100)]
     state_timeout_ms: u64,
+    /// Real time: pace the loop at 30 Hz on the wall clock (absolute deadlines) and read the
+    /// newest state without waiting (pair with `sim-server --realtime`). Without it the loop
+    /// runs in lockstep on the tick clock.
+    #[arg(long)]
+    realtime: bool,
 }
 
 #[derive(Subcommand)]
@@ -86,9 +93,19 @@ enum Cmd {
         /// Link name.
         #[arg(long, default_value = "g1")]
         link: String,
-        /// Exit after this long without a command, s.
+        /// Exit after this long without a command, s (lockstep), or run this long (real time).
         #[arg(long, default_value_t = 5.0)]
         idle_timeout: f64,
+        /// Real-time mode: step at 30 Hz on the wall clock with the newest command, instead of
+        /// waiting for each command (lockstep).
+        #[arg(long)]
+        realtime: bool,
+    },
+    /// Benchmark: tick compute time, shared-memory round trip, 30 Hz loop jitter.
+    Bench {
+        /// Seconds of the real-time jitter measurement.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
     },
     /// Re-run the controller on a log's states and verify every command bit for bit.
     Replay {
@@ -116,7 +133,9 @@ fn main() -> Result<()> {
             task,
             link,
             idle_timeout,
-        }) => sim_server(task, &link, idle_timeout),
+            realtime,
+        }) => sim_server(task, &link, idle_timeout, realtime),
+        Some(Cmd::Bench { seconds }) => bench::run(seconds),
         None => run(&cli.run),
     }
 }
@@ -164,10 +183,14 @@ fn run(args: &RunArgs) -> Result<()> {
             let obs = TaskObserver::new(args.task, hal.world().data().model())?;
             Link::Sim(Box::new((hal, obs)))
         }
-        Backend::Shm => Link::Shm(Box::new(
-            ShmHal::open(&args.link, std::time::Duration::from_secs(10))?
-                .lockstep(std::time::Duration::from_millis(args.state_timeout_ms)),
-        )),
+        Backend::Shm => {
+            let hal = ShmHal::open(&args.link, std::time::Duration::from_secs(10))?;
+            Link::Shm(Box::new(if args.realtime {
+                hal
+            } else {
+                hal.lockstep(std::time::Duration::from_millis(args.state_timeout_ms))
+            }))
+        }
     };
     let file = File::create(log_path).with_context(|| format!("create {}", log_path.display()))?;
     let mut log = LogWriter::new(file, &meta)?;
@@ -178,7 +201,15 @@ fn run(args: &RunArgs) -> Result<()> {
     let mut rec = TickRecord::default();
     let ticks = (args.duration / g1_model::CONTROL_DT_S).round() as u64;
     let mut entered = None;
-    for _ in 0..ticks {
+    let period = std::time::Duration::from_secs_f64(g1_model::CONTROL_DT_S);
+    let start = std::time::Instant::now();
+    for k in 0..ticks {
+        if args.realtime {
+            let deadline = start + period.mul_f64(k as f64);
+            if let Some(sleep) = deadline.checked_duration_since(std::time::Instant::now()) {
+                std::thread::sleep(sleep);
+            }
+        }
         let fresh = link.read(&mut state, task_block)?;
         ctl.tick(
             fresh.then_some(&state),
@@ -242,19 +273,39 @@ impl Link {
     }
 }
 
-fn sim_server(task: Task, link: &str, idle_timeout_s: f64) -> Result<()> {
+fn sim_server(task: Task, link: &str, idle_timeout_s: f64, realtime: bool) -> Result<()> {
     let mut hal = SimHal::new(&Scene::default_for(task))?;
     let mut obs = TaskObserver::new(task, hal.world().data().model())?;
     let mut end = ShmRobot::open(link, std::time::Duration::from_secs_f64(idle_timeout_s))?;
     let dim = g1_model::contract::Layout::new(task).task_dim();
-    println!("sim-server: `{task}` on link `{link}` (lockstep)");
+    let mode = if realtime {
+        "real time, 30 Hz"
+    } else {
+        "lockstep"
+    };
+    println!("sim-server: `{task}` on link `{link}` ({mode})");
+    let mut task_block =
+        |hal: &SimHal, values: &mut [f32; 16]| match obs.write(hal.world(), &mut values[..dim]) {
+            Ok(()) => dim as u32,
+            Err(_) => 0,
+        };
+    if realtime {
+        let n = hal::shm::serve_realtime(
+            &mut hal,
+            &mut end,
+            &mut task_block,
+            std::time::Duration::from_secs_f64(g1_model::CONTROL_DT_S),
+            std::time::Duration::from_secs_f64(idle_timeout_s),
+            || false,
+        )
+        .map_err(|e| anyhow::anyhow!("sim-server: {e}"))?;
+        println!("sim-server: served {n} periods in real time: exiting");
+        return Ok(());
+    }
     let served = serve_lockstep(
         &mut hal,
         &mut end,
-        |hal, values| match obs.write(hal.world(), &mut values[..dim]) {
-            Ok(()) => dim as u32,
-            Err(_) => 0,
-        },
+        &mut task_block,
         std::time::Duration::from_secs_f64(idle_timeout_s),
         u64::MAX,
         || false,

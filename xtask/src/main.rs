@@ -7,7 +7,8 @@
 //! - `demo`: setup, then the main job on its embedded default (`trainer demo`).
 //! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
 //! - `bench`: setup plus the Python peer (`mujoco==4.0.1` in a venv under `.deps/`), then
-//!   `trainer bench-sim` and the policy inference benchmark (`cargo bench --bench policy`).
+//!   `trainer bench-sim`, the policy inference benchmark (`cargo bench --bench policy`) and
+//!   `runtime bench` (tick compute, shared-memory round trip, 60 s of 30 Hz loop jitter).
 
 use std::fs;
 use std::io::Read;
@@ -166,6 +167,20 @@ fn main() -> Result<()> {
             cargo(
                 &root,
                 &["bench", "--package", "trainer", "--bench", "policy"],
+                &[],
+            )?;
+            cargo(
+                &root,
+                &[
+                    "run",
+                    "--release",
+                    "--package",
+                    "runtime",
+                    "--",
+                    "bench",
+                    "--seconds",
+                    "60",
+                ],
                 &[],
             )
         }
