@@ -298,6 +298,23 @@ impl ShmRobot {
     }
 }
 
+/// Read the robot's state and publish it with its task block.
+fn publish_current<R: Hal>(
+    robot: &mut R,
+    link: &mut ShmRobot,
+    task_block: &mut impl FnMut(&R, &mut [f32; 16]) -> u32,
+    state: &mut LowState,
+) -> Result<(), HalError> {
+    robot.read(state)?;
+    let mut task = TaskState {
+        tick: state.tick,
+        ..Default::default()
+    };
+    task.len = task_block(robot, &mut task.values);
+    link.publish(state, &task);
+    Ok(())
+}
+
 /// Serve a robot-side [`Hal`] (e.g. the simulator) over a link in **lockstep**: publish the
 /// state and task block, wait for the command answering that state's tick, apply it (one control
 /// period), repeat — deterministic, for replay and tests. Stops after `max_commands`, when
@@ -314,13 +331,7 @@ pub fn serve_lockstep<R: Hal>(
     let mut state = LowState::default();
     let mut served = 0;
     while served < max_commands {
-        robot.read(&mut state)?;
-        let mut task = TaskState {
-            tick: state.tick,
-            ..Default::default()
-        };
-        task.len = task_block(robot, &mut task.values);
-        link.publish(&state, &task);
+        publish_current(robot, link, &mut task_block, &mut state)?;
         let deadline = Instant::now() + idle_timeout;
         let cmd = loop {
             if stop() {
@@ -362,13 +373,7 @@ pub fn serve_realtime<R: Hal>(
     let start = Instant::now();
     let mut n: u64 = 0;
     while !stop() && start.elapsed() < duration {
-        robot.read(&mut state)?;
-        let mut task = TaskState {
-            tick: state.tick,
-            ..Default::default()
-        };
-        task.len = task_block(robot, &mut task.values);
-        link.publish(&state, &task);
+        publish_current(robot, link, &mut task_block, &mut state)?;
         n += 1;
         let deadline = start + period.mul_f64(n as f64);
         if let Some(sleep) = deadline.checked_duration_since(Instant::now()) {

@@ -208,13 +208,7 @@ impl Checkpoint {
             },
             other => other,
         })?;
-        let io = |source| Error::Io {
-            path: path.display().to_string(),
-            source,
-        };
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, bytes).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
+        crate::write_atomically(path, &bytes)
     }
 
     /// Read a checkpoint; a malformed one is refused naming the file and the field.

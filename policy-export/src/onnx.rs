@@ -363,12 +363,5 @@ pub fn export(ckpt: &Checkpoint) -> Result<Vec<u8>> {
 
 /// Export to a file, atomically (temporary file, then rename).
 pub fn export_to_file(ckpt: &Checkpoint, path: &std::path::Path) -> Result<()> {
-    let bytes = export(ckpt)?;
-    let io = |source| Error::Io {
-        path: path.display().to_string(),
-        source,
-    };
-    let tmp = path.with_extension("onnx.tmp");
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    crate::write_atomically(path, &export(ckpt)?)
 }
