@@ -104,6 +104,7 @@ pub struct Controller {
     stale: u32,
     safety: Safety,
     reference: Option<StandingReference>,
+    external: Option<ReferenceTargets>,
     kp: [f32; NUM_JOINTS],
     kd: [f32; NUM_JOINTS],
 }
@@ -121,10 +122,17 @@ impl Controller {
             stale: 0,
             safety: Safety::Running,
             reference: None,
+            external: None,
             kp: core::array::from_fn(|i| JOINTS[i].kp() as f32),
             kd: core::array::from_fn(|i| JOINTS[i].kd() as f32),
             cfg,
         }
+    }
+
+    /// Follow these reference targets (world frame) from the next tick on, instead of the
+    /// standing pose; the caller updates them every tick from its reference motion.
+    pub fn set_reference(&mut self, targets: Option<ReferenceTargets>) {
+        self.external = targets;
     }
 
     /// The observation layout.
@@ -250,9 +258,10 @@ impl Controller {
         if task_obs.len() != l.task_dim() {
             return Err(DampingReason::TaskObservation);
         }
-        let reference = *self
+        let standing = *self
             .reference
             .get_or_insert_with(|| StandingReference::at(s));
+        let targets = self.external.unwrap_or(standing.targets);
         let quat = s.imu.quat_wxyz.map(f64::from);
         let pelvis = s.base.pelvis_in_world_m.map(f64::from);
         let q: [f64; NUM_JOINTS] = core::array::from_fn(|i| f64::from(s.motors[i].q_rad));
@@ -289,7 +298,7 @@ impl Controller {
         let r0 = l.reference_offset();
         contract::write_reference(
             &clock,
-            &reference.targets,
+            &targets,
             &quat,
             &robot,
             &mut obs[r0..r0 + REFERENCE_DIM],
@@ -388,6 +397,21 @@ mod tests {
         assert!(rec.obs[r0..].iter().all(|&x| x == 0.0), "masked at t = τ");
         assert_eq!(rec.obs[r0 - 1], 0.0);
         assert_eq!(rec.obs.len(), c.layout().obs_dim());
+    }
+
+    #[test]
+    fn an_external_reference_replaces_the_standing_pose() {
+        let mut c = Controller::new(ControllerConfig::new(Task::Flat, 1.0));
+        let mut targets = StandingReference::at(&standing(1)).targets;
+        targets.root_in_world_m[0] += 0.25;
+        c.set_reference(Some(targets));
+        let rec = run(&mut c, &[Some(standing(1))]);
+        let r0 = c.layout().reference_offset();
+        assert_eq!(
+            rec.obs[r0 + 3],
+            0.25,
+            "root offset ahead in the heading frame"
+        );
     }
 
     #[test]

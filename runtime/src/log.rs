@@ -34,6 +34,8 @@ pub struct LogMeta {
     pub control_dt_s: f64,
     /// Backend name (`sim`, `shm`, …).
     pub backend: heapless::String<16>,
+    /// SHA-256 of the reference motion file, hex (empty: the standing pose).
+    pub reference_sha256: heapless::String<64>,
 }
 
 /// Safety state of the controller at a tick.
@@ -334,6 +336,7 @@ mod tests {
             tau_s: 1.5,
             control_dt_s: g1_model::CONTROL_DT_S,
             backend: "sim".try_into().unwrap(),
+            reference_sha256: heapless::String::new(),
         }
     }
 
@@ -390,9 +393,10 @@ mod tests {
         assert_eq!(buf[25], 64);
         assert_eq!(&buf[90..98], &1.5f64.to_le_bytes());
         assert_eq!(&buf[106..110], b"\x03sim");
-        assert_eq!(len, 94);
-        let crc = u32::from_le_bytes([buf[110], buf[111], buf[112], buf[113]]);
-        assert_eq!(crc, crc32fast::hash(&buf[16..110]));
+        assert_eq!(buf[110], 0, "no reference file");
+        assert_eq!(len, 95);
+        let crc = u32::from_le_bytes([buf[111], buf[112], buf[113], buf[114]]);
+        assert_eq!(crc, crc32fast::hash(&buf[16..111]));
     }
 
     #[test]

@@ -1,8 +1,9 @@
 //! `runtime`: the G1 controller.
 //!
-//! - `runtime --backend sim --task T --policy P.onnx --tau S --duration S --log run.log`:
+//! - `runtime --backend sim --task T --policy P.onnx --reference R --tau S --duration S --log run.log`:
 //!   run the 30 Hz loop against the in-process MuJoCo world (lockstep: deterministic), logging
-//!   every tick. Without `--reference` the reference is the default standing pose.
+//!   every tick. `--reference` takes a tracc reference file or a 36-column G1 CSV (30 fps);
+//!   without it the reference is the default standing pose.
 //! - `runtime --backend shm --link NAME …`: the same loop over iceoryx2 shared memory, against
 //!   `runtime sim-server --task T --link NAME` (a MuJoCo world served in lockstep) or a robot
 //!   bridge.
@@ -114,6 +115,9 @@ enum Cmd {
         /// The policy the log was recorded with.
         #[arg(long)]
         policy: PathBuf,
+        /// The reference motion the log was recorded with, if any.
+        #[arg(long)]
+        reference: Option<PathBuf>,
     },
 }
 
@@ -128,7 +132,11 @@ fn sha256_hex(path: &Path) -> Result<String> {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Some(Cmd::Replay { log, policy }) => replay(&log, &policy),
+        Some(Cmd::Replay {
+            log,
+            policy,
+            reference,
+        }) => replay(&log, &policy, reference.as_deref()),
         Some(Cmd::SimServer {
             task,
             link,
@@ -141,11 +149,7 @@ fn main() -> Result<()> {
 }
 
 fn run(args: &RunArgs) -> Result<()> {
-    if args.reference.is_some() {
-        bail!(
-            "--reference: reading reference motion files is not built yet (the motion issue); omit it to track the standing pose"
-        );
-    }
+    let reference = args.reference.as_deref().map(load_reference).transpose()?;
     let policy_path = args.policy.as_ref().context("--policy is required")?;
     let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
     if policy.task() != args.task {
@@ -176,6 +180,13 @@ fn run(args: &RunArgs) -> Result<()> {
         backend: backend
             .try_into()
             .map_err(|_| anyhow::anyhow!("backend name"))?,
+        reference_sha256: match &args.reference {
+            Some(p) => sha256_hex(p)?
+                .as_str()
+                .try_into()
+                .map_err(|_| anyhow::anyhow!("sha256"))?,
+            None => Default::default(),
+        },
     };
     let mut link = match args.backend {
         Backend::Sim => {
@@ -194,7 +205,7 @@ fn run(args: &RunArgs) -> Result<()> {
     };
     let file = File::create(log_path).with_context(|| format!("create {}", log_path.display()))?;
     let mut log = LogWriter::new(file, &meta)?;
-    let mut ctl = Controller::new(ControllerConfig::new(args.task, args.tau));
+    let mut ctl = Controller::new(controller_config(args.task, args.tau, reference.as_ref()));
     let mut task_block = [0f32; g1_model::contract::MAX_TASK_DIM];
     let task_block = &mut task_block[..ctl.layout().task_dim()];
     let mut state = LowState::default();
@@ -211,6 +222,7 @@ fn run(args: &RunArgs) -> Result<()> {
             }
         }
         let fresh = link.read(&mut state, task_block)?;
+        ctl.set_reference(reference.as_ref().map(|r| reference_at(r, ctl.time_s())));
         ctl.tick(
             fresh.then_some(&state),
             task_block,
@@ -234,6 +246,38 @@ fn run(args: &RunArgs) -> Result<()> {
     }
     println!("  log: {} ({} records)", log_path.display(), log.records());
     Ok(())
+}
+
+/// A reference motion: a tracc reference file, or a 36-column G1 CSV at 30 fps (`.csv`).
+fn load_reference(path: &Path) -> Result<motion::Reference> {
+    Ok(if path.extension().is_some_and(|e| e == "csv") {
+        motion::csv::read(path, 30.0, motion::ContactRule::default())?
+    } else {
+        motion::Reference::load(path)?
+    })
+}
+
+/// The reference targets at controller time `t_s` (the frame at or before it; the last frame
+/// after the end).
+fn reference_at(r: &motion::Reference, t_s: f64) -> g1_model::contract::ReferenceTargets {
+    let k = ((t_s * r.fps + 1e-9).floor() as usize).min(r.frames.len() - 1);
+    let b = &r.frames[k].bodies_in_world_m;
+    g1_model::contract::ReferenceTargets {
+        root_in_world_m: b[0],
+        hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
+    }
+}
+
+fn controller_config(
+    task: Task,
+    tau_s: f64,
+    reference: Option<&motion::Reference>,
+) -> ControllerConfig {
+    let mut cfg = ControllerConfig::new(task, tau_s);
+    if let Some(r) = reference {
+        cfg.reference_duration_s = r.duration_s().max(g1_model::CONTROL_DT_S);
+    }
+    cfg
 }
 
 /// Where states come from: the in-process world, or shared memory.
@@ -315,7 +359,7 @@ fn sim_server(task: Task, link: &str, idle_timeout_s: f64, realtime: bool) -> Re
     Ok(())
 }
 
-fn replay(log_path: &Path, policy_path: &Path) -> Result<()> {
+fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>) -> Result<()> {
     let bytes = std::fs::read(log_path).with_context(|| format!("read {}", log_path.display()))?;
     let (meta, start) =
         decode_header(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", log_path.display()))?;
@@ -329,12 +373,31 @@ fn replay(log_path: &Path, policy_path: &Path) -> Result<()> {
             meta.policy_sha256
         );
     }
+    let reference_sha = reference_path
+        .map(sha256_hex)
+        .transpose()?
+        .unwrap_or_default();
+    if reference_sha != meta.reference_sha256.as_str() {
+        bail!(
+            "{} was recorded with reference {:?}, replay was given {:?}",
+            log_path.display(),
+            if meta.reference_sha256.is_empty() {
+                "none (standing)"
+            } else {
+                meta.reference_sha256.as_str()
+            },
+            reference_path
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "none".into())
+        );
+    }
+    let reference = reference_path.map(load_reference).transpose()?;
     let task: Task = meta
         .task
         .parse()
         .map_err(|e| anyhow::anyhow!("{}: {e}", log_path.display()))?;
     let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
-    let mut ctl = Controller::new(ControllerConfig::new(task, meta.tau_s));
+    let mut ctl = Controller::new(controller_config(task, meta.tau_s, reference.as_ref()));
     let layout = *ctl.layout();
     let mut rec = TickRecord::default();
     let zeros = [0f32; g1_model::contract::MAX_TASK_DIM];
@@ -352,6 +415,7 @@ fn replay(log_path: &Path, policy_path: &Path) -> Result<()> {
         } else {
             &logged.obs[layout.task_offset()..layout.task_offset() + layout.task_dim()]
         };
+        ctl.set_reference(reference.as_ref().map(|r| reference_at(r, ctl.time_s())));
         ctl.tick(
             logged.state.as_ref(),
             task_block,

@@ -102,3 +102,72 @@ fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_reference_csv_is_followed_logged_and_required_for_replay_random_weights() {
+    let dir = std::env::temp_dir().join(format!("tracc-runtime-ref-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let policy = dir.join("p.onnx");
+    export(3, &policy);
+    // A 2 s reference: the standing pose walking its pelvis forward by 10 cm.
+    let poses: Vec<_> = (0..60)
+        .map(|k| {
+            let mut p = g1_model::pose::DEFAULT_STANDING.pelvis_in_world_m;
+            p[0] += 0.1 * k as f64 / 59.0;
+            (
+                p,
+                [1.0, 0.0, 0.0, 0.0],
+                g1_model::pose::DEFAULT_STANDING.q_rad,
+            )
+        })
+        .collect();
+    let r = motion::Reference::from_poses(30.0, "walk", &poses, motion::ContactRule::default())
+        .expect("reference");
+    let csv = dir.join("walk.csv");
+    motion::csv::write(&r, &csv).expect("csv");
+    let log = dir.join("ref.log");
+    let out = runtime(&[
+        "--task".as_ref(),
+        "box-jump".as_ref(),
+        "--policy".as_ref(),
+        policy.as_os_str(),
+        "--reference".as_ref(),
+        csv.as_os_str(),
+        "--tau".as_ref(),
+        "1.0".as_ref(),
+        "--duration".as_ref(),
+        "1".as_ref(),
+        "--log".as_ref(),
+        log.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ok = runtime(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "--policy".as_ref(),
+        policy.as_os_str(),
+        "--reference".as_ref(),
+        csv.as_os_str(),
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let missing = runtime(&[
+        "replay".as_ref(),
+        log.as_os_str(),
+        "--policy".as_ref(),
+        policy.as_os_str(),
+    ]);
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(
+        !missing.status.success() && err.contains("was recorded with reference"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

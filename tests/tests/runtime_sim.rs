@@ -62,6 +62,7 @@ fn meta() -> LogMeta {
         tau_s: 2.0,
         control_dt_s: g1_model::CONTROL_DT_S,
         backend: "sim".try_into().expect("fits"),
+        reference_sha256: runtime::log::heapless::String::new(),
     }
 }
 
