@@ -26,6 +26,20 @@ fn runtime(args: &[&std::ffi::OsStr]) -> Output {
         .expect("run runtime")
 }
 
+/// `runtime replay LOG --policy P [--reference R]`.
+fn replay(log: &Path, policy: &Path, reference: Option<&Path>) -> Output {
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "replay".as_ref(),
+        log.as_os_str(),
+        "--policy".as_ref(),
+        policy.as_os_str(),
+    ];
+    if let Some(r) = reference {
+        args.extend(["--reference".as_ref(), r.as_os_str()]);
+    }
+    runtime(&args)
+}
+
 #[test]
 fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
     let dir = std::env::temp_dir().join(format!("tracc-runtime-cli-{}", std::process::id()));
@@ -62,12 +76,7 @@ fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
         "two identical runs wrote different logs"
     );
 
-    let out = runtime(&[
-        "replay".as_ref(),
-        logs[0].as_os_str(),
-        "--policy".as_ref(),
-        policy.as_os_str(),
-    ]);
+    let out = replay(&logs[0], &policy, None);
     assert!(
         out.status.success(),
         "{}",
@@ -75,12 +84,7 @@ fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("60 ticks"));
 
-    let out = runtime(&[
-        "replay".as_ref(),
-        logs[0].as_os_str(),
-        "--policy".as_ref(),
-        other.as_os_str(),
-    ]);
+    let out = replay(&logs[0], &other, None);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         !out.status.success() && err.contains("is not the policy"),
@@ -89,12 +93,7 @@ fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
 
     let cut = dir.join("cut.log");
     std::fs::write(&cut, &a[..a.len() * 2 / 3]).expect("write");
-    let out = runtime(&[
-        "replay".as_ref(),
-        cut.as_os_str(),
-        "--policy".as_ref(),
-        policy.as_os_str(),
-    ]);
+    let out = replay(&cut, &policy, None);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         !out.status.success() && err.contains("truncated in record") && err.contains("verified"),
@@ -145,25 +144,13 @@ fn a_reference_csv_is_followed_logged_and_required_for_replay_random_weights() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let ok = runtime(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "--policy".as_ref(),
-        policy.as_os_str(),
-        "--reference".as_ref(),
-        csv.as_os_str(),
-    ]);
+    let ok = replay(&log, &policy, Some(&csv));
     assert!(
         ok.status.success(),
         "{}",
         String::from_utf8_lossy(&ok.stderr)
     );
-    let missing = runtime(&[
-        "replay".as_ref(),
-        log.as_os_str(),
-        "--policy".as_ref(),
-        policy.as_os_str(),
-    ]);
+    let missing = replay(&log, &policy, None);
     let err = String::from_utf8_lossy(&missing.stderr);
     assert!(
         !missing.status.success() && err.contains("was recorded with reference"),
