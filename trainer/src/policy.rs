@@ -157,6 +157,11 @@ fn linear(p: nn::Path, inp: usize, out: usize) -> nn::Linear {
 
 impl Policy {
     /// A freshly initialised policy; `seed` fixes libtorch's generator for the initial weights.
+    ///
+    /// libtorch's generator is process-global: concurrent `Policy::new` calls are serialised by a
+    /// lock, but any other code drawing from that generator (`Tensor::randn`, dropout, …) while
+    /// a policy is being initialised changes its weights. Keep such draws out of processes that
+    /// initialise policies concurrently.
     pub fn new(config: PolicyConfig, seed: i64) -> Result<Policy> {
         config.validate().map_err(PolicyError::Invalid)?;
         // libtorch's generator is process-global: hold a lock from seeding to the last initial
@@ -412,7 +417,13 @@ mod tests {
     #[test]
     fn forward_shapes_and_checkpoint_round_trip() {
         let p = Policy::new(tiny(Task::Football), 3).unwrap();
-        let obs = Tensor::randn([5, p.config.obs_dim() as i64], (Kind::Float, Device::Cpu));
+        // Deterministic inputs: libtorch's global generator is left to the initialisation (see
+        // `Policy::new`), so concurrent tests cannot perturb each other's seeded weights.
+        let d = p.config.obs_dim();
+        let values: Vec<f32> = (0..5 * d)
+            .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+            .collect();
+        let obs = Tensor::from_slice(&values).view([5, d as i64]);
         let a = p.actor_mean(&obs);
         assert_eq!(a.size(), vec![5, 29]);
         assert_eq!(p.value(&obs).size(), vec![5]);
