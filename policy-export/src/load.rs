@@ -77,6 +77,32 @@ fn status(s: ortsys::OrtStatusPtr) -> std::result::Result<(), String> {
     Err(msg)
 }
 
+/// An `OrtValue` over a caller-owned f32 buffer of the given shape.
+///
+/// # Safety
+/// `info` must be a valid memory info, and `buf` must outlive the returned value (released with
+/// `ReleaseValue`) without moving its data.
+unsafe fn f32_value(
+    info: *mut ortsys::OrtMemoryInfo,
+    buf: &mut [f32],
+    shape: &[i64],
+) -> std::result::Result<*mut ortsys::OrtValue, String> {
+    let mut value = ptr::null_mut();
+    // SAFETY: guaranteed by the caller; the shape slice is read during the call only.
+    status(unsafe {
+        (api().CreateTensorWithDataAsOrtValue)(
+            info,
+            buf.as_mut_ptr().cast(),
+            std::mem::size_of_val(buf),
+            shape.as_ptr(),
+            shape.len(),
+            ortsys::ONNXTensorElementDataType::ONNX_TENSOR_ELEMENT_DATA_TYPE_FLOAT,
+            &mut value,
+        )
+    })?;
+    Ok(value)
+}
+
 /// An exported policy loaded into ONNX Runtime.
 pub struct OnnxPolicy {
     session: Session,
@@ -249,26 +275,8 @@ impl OnnxPolicy {
                 &mut p.memory_info,
             ))
             .map_err(rt)?;
-            status((api().CreateTensorWithDataAsOrtValue)(
-                p.memory_info,
-                p.input.as_mut_ptr().cast(),
-                std::mem::size_of_val(&*p.input),
-                want_in.as_ptr(),
-                2,
-                ortsys::ONNXTensorElementDataType::ONNX_TENSOR_ELEMENT_DATA_TYPE_FLOAT,
-                &mut p.input_value,
-            ))
-            .map_err(rt)?;
-            status((api().CreateTensorWithDataAsOrtValue)(
-                p.memory_info,
-                p.output.as_mut_ptr().cast(),
-                std::mem::size_of_val(&*p.output),
-                want_out.as_ptr(),
-                2,
-                ortsys::ONNXTensorElementDataType::ONNX_TENSOR_ELEMENT_DATA_TYPE_FLOAT,
-                &mut p.output_value,
-            ))
-            .map_err(rt)?;
+            p.input_value = f32_value(p.memory_info, &mut p.input, &want_in).map_err(rt)?;
+            p.output_value = f32_value(p.memory_info, &mut p.output, &want_out).map_err(rt)?;
             if options.io_binding {
                 let session_ptr = p.session.ptr().cast_mut();
                 status((api().CreateIoBinding)(session_ptr, &mut p.binding)).map_err(rt)?;
