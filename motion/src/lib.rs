@@ -8,6 +8,7 @@
 //! and converts to and from the 36-column G1 CSV that other pipelines exchange ([`csv`]).
 
 pub mod csv;
+pub mod human;
 pub mod npz;
 pub mod smpl;
 

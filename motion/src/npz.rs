@@ -5,22 +5,9 @@
 
 use std::path::Path;
 
+pub use crate::human::HumanMotion;
 use crate::smpl::NUM_JOINTS;
 use crate::{MotionError, format_error};
-
-/// A human motion in SMPL parameters.
-#[derive(Debug, Clone, PartialEq)]
-pub struct HumanMotion {
-    /// Frame rate, frames/s.
-    pub fps: f64,
-    /// Shape coefficients (as many as the file has).
-    pub betas: Vec<f64>,
-    /// Per frame, each joint's axis-angle rotation relative to its parent (joint 0: the
-    /// pelvis's global orientation), rad. Joints the file lacks are zero.
-    pub rotations_aa: Vec<[[f64; 3]; NUM_JOINTS]>,
-    /// Per frame, the pelvis translation, m (the file's world frame: Y-up for GVHMR).
-    pub transl_m: Vec<[f64; 3]>,
-}
 
 /// A numeric array: its shape and its values in row-major order.
 struct Array {
@@ -174,6 +161,7 @@ pub fn read(path: &Path) -> Result<HumanMotion, MotionError> {
         betas: betas.data,
         rotations_aa,
         transl_m,
+        y_up: false,
     })
 }
 
