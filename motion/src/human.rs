@@ -160,8 +160,9 @@ pub struct HumanMotion {
 }
 
 /// SMPL joint of each keypoint.
-pub const SMPL_JOINT_OF_KEYPOINT: [usize; NUM_KEYPOINTS] =
-    [0, 1, 2, 4, 5, 7, 8, 10, 11, 9, 12, 15, 16, 17, 18, 19, 20, 21];
+pub const SMPL_JOINT_OF_KEYPOINT: [usize; NUM_KEYPOINTS] = [
+    0, 1, 2, 4, 5, 7, 8, 10, 11, 9, 12, 15, 16, 17, 18, 19, 20, 21,
+];
 
 impl HumanMotion {
     /// Estimated standing height from the first shape coefficient, m (the usual SMPL rule of
@@ -266,7 +267,10 @@ mod tests {
             }
         }
         assert_eq!(
-            Keypoint::ALL.iter().filter(|k| k.parent().is_none()).count(),
+            Keypoint::ALL
+                .iter()
+                .filter(|k| k.parent().is_none())
+                .count(),
             1
         );
     }

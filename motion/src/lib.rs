@@ -7,9 +7,16 @@
 //! rate. It is stored in a versioned, checksummed file ([`Reference::save`], [`Reference::load`]),
 //! and converts to and from the 36-column G1 CSV that other pipelines exchange ([`csv`]).
 
+pub mod align;
+pub mod bvh;
 pub mod csv;
 pub mod human;
+pub mod ik;
 pub mod npz;
+pub mod pt;
+pub mod report;
+pub mod retarget;
+pub mod rotation;
 pub mod smpl;
 
 use std::path::Path;

@@ -2,6 +2,12 @@
 //! with only the first 22 / 24 used), `trans` (L, 3, pelvis translation, m), `betas` (shape
 //! coefficients) and `mocap_framerate`. Arrays may be stored in C or Fortran order (GVHMR's export
 //! stores `trans` column-major); both are read row-major here. Other keys are ignored.
+//!
+//! Exports that turn a Y-up motion Z-up by rotating `global_orient` and `trans` about the world
+//! origin (as the `.npz` beside GVHMR's `.pt` in `shared/motion` was made) move the body by
+//! R·j₀ − j₀, j₀ the pelvis rest position, because SMPL adds j₀ to `trans` unrotated: there
+//! (0, +0.195, −0.252) m. Grounding removes the vertical part and scene alignment
+//! ([`crate::align`]) the horizontal one; the `.pt` reader ([`crate::pt`]) has no such shift.
 
 use std::path::Path;
 
