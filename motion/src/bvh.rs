@@ -18,6 +18,13 @@ use crate::human::{HumanKeypoints, Keypoint, KeypointFrame, NUM_KEYPOINTS, regro
 use crate::smpl::{Mat3, mat_mul, mat_vec, y_up_to_z_up};
 use crate::{MotionError, format_error};
 
+/// `Frame Time` is written with a few decimals (0.033333 for 30 fps): a rate within 0.01 % of
+/// a whole number is that whole number.
+fn snap_fps(fps: f64) -> f64 {
+    let r = fps.round();
+    if r > 0.0 && ((fps - r) / r).abs() < 1e-4 { r } else { fps }
+}
+
 /// How to interpret a BVH file.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BvhOptions {
@@ -343,7 +350,7 @@ impl Skeleton {
             joints,
             num_channels,
             num_frames,
-            fps: 1.0 / frame_time_s,
+            fps: snap_fps(1.0 / frame_time_s),
             values,
         })
     }
@@ -1177,7 +1184,7 @@ mod tests {
         };
         let k = read(&path, &BvhOptions::default()).unwrap();
         assert_eq!(k.frames.len(), 455);
-        assert!((k.fps - 30.0).abs() < 1e-3, "{}", k.fps);
+        assert_eq!(k.fps, 30.0, "`Frame Time: 0.033333` is 30 fps");
         let f = &k.frames[0];
         let (head, pelvis) = (at(f, Keypoint::Head)[2], at(f, Keypoint::Pelvis)[2]);
         let foot = crate::human::lowest_foot_z(f);

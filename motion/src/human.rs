@@ -254,6 +254,63 @@ pub fn reground(frames: &mut [KeypointFrame]) -> Option<f64> {
     Some(g)
 }
 
+/// Feet within this height of a window's lowest foot count as standing, m.
+const STANCE_BAND_M: f64 = 0.05;
+
+/// Remove a slow drift of the floor height, as monocular reconstructions accumulate (GVHMR's
+/// translation creeps up or down over a clip): per frame, the 10th percentile of the lowest foot
+/// keypoint within ±`window_s`, smoothed over the same scale, is taken as that frame's floor
+/// and subtracted. Jumps shorter than the window keep their flight. Not for motions that
+/// really stand on raised objects for long (a box, a log): there keep the constant grounding.
+/// Returns the largest correction, m.
+pub fn remove_floor_drift(frames: &mut [KeypointFrame], fps: f64, window_s: f64) -> f64 {
+    let n = frames.len();
+    if n == 0 || !(fps > 0.0 && window_s > 0.0) {
+        return 0.0;
+    }
+    let w = ((window_s * fps).round() as usize).max(1);
+    let lows: Vec<f64> = frames.iter().map(lowest_foot_z).collect();
+    // Per window, the feet that are near the window's lowest are on the floor: their median
+    // is the floor (unbiased on a steady drift; flight phases are left out).
+    let raw: Vec<f64> = (0..n)
+        .map(|k| {
+            let window = &lows[k.saturating_sub(w)..(k + w + 1).min(n)];
+            let lowest = window.iter().copied().fold(f64::INFINITY, f64::min);
+            let mut v: Vec<f64> = window
+                .iter()
+                .copied()
+                .filter(|z| z.is_finite() && *z < lowest + STANCE_BAND_M)
+                .collect();
+            if v.is_empty() {
+                return 0.0;
+            }
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        })
+        .collect();
+    let sigma = w as f64 / 2.0;
+    let mut worst = 0.0f64;
+    let floor: Vec<f64> = (0..n)
+        .map(|k| {
+            let (mut acc, mut total) = (0.0, 0.0);
+            for (i, g) in raw.iter().enumerate().take((k + w + 1).min(n)).skip(k.saturating_sub(w)) {
+                let d = i as f64 - k as f64;
+                let wt = (-0.5 * (d / sigma).powi(2)).exp();
+                acc += wt * g;
+                total += wt;
+            }
+            acc / total
+        })
+        .collect();
+    for (f, g) in frames.iter_mut().zip(&floor) {
+        worst = worst.max(g.abs());
+        for p in f.iter_mut() {
+            p[2] -= g;
+        }
+    }
+    worst
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -273,6 +330,33 @@ mod tests {
                 .count(),
             1
         );
+    }
+
+    #[test]
+    fn a_drifting_floor_is_levelled_and_a_short_jump_kept() {
+        // Feet on a floor that creeps up 0.12 m over 10 s (the real GVHMR clip drifts by
+        // 0.13 m), with a 0.3 s jump of 0.25 m at 5 s.
+        let mut frames: Vec<KeypointFrame> = (0..300)
+            .map(|k| {
+                let drift = 0.12 * k as f64 / 300.0;
+                let jump = if (150..159).contains(&k) { 0.25 } else { 0.0 };
+                let mut f = [[0.0, 0.0, 1.0 + drift + jump]; NUM_KEYPOINTS];
+                for kp in [Keypoint::LeftToe, Keypoint::RightToe] {
+                    f[kp.index()][2] = drift + jump;
+                }
+                f
+            })
+            .collect();
+        let worst = remove_floor_drift(&mut frames, 30.0, 1.0);
+        assert!(worst > 0.1, "{worst}");
+        for (k, f) in frames.iter().enumerate() {
+            let z = lowest_foot_z(f);
+            if (150..159).contains(&k) {
+                assert!((z - 0.25).abs() < 0.01, "frame {k}: flight kept, {z}");
+            } else {
+                assert!(z.abs() < 0.01, "frame {k}: on the floor, {z}");
+            }
+        }
     }
 
     #[test]

@@ -54,6 +54,9 @@ pub struct Target {
     pub position: Option<([f64; 3], [f64; 3])>,
     /// The body orientation wanted (world, wxyz) and the weight of the rotation error.
     pub orientation: Option<([f64; 4], f64)>,
+    /// Keep the point at or above the floor (z = 0): the weight of the one-sided penalty on
+    /// its depth below it.
+    pub floor: Option<f64>,
 }
 
 /// Solver settings.
@@ -198,6 +201,20 @@ fn accumulate(
                 });
             }
         }
+        if let Some(w) = t.floor.filter(|_| p[2] < 0.0) {
+            let r = [p[0] - pelvis_m[0], p[1] - pelvis_m[1], p[2] - pelvis_m[2]];
+            cost += row(-p[2], w, &|d| match d {
+                2 => 1.0,
+                0 | 1 => 0.0,
+                3..6 => {
+                    let mut ek = [0.0; 3];
+                    ek[d - 3] = 1.0;
+                    cross(ek, r)[2]
+                }
+                _ => joint_column(frames, &chain[..n], d - 6)
+                    .map_or(0.0, |(a, o)| cross(a, [p[0] - o[0], p[1] - o[1], p[2] - o[2]])[2]),
+            });
+        }
         if let Some((target, w)) = t.orientation {
             let e = rotation_error(target, f.quat_wxyz);
             for (axis, e_axis) in e.iter().enumerate() {
@@ -261,6 +278,12 @@ fn total_cost(x: &Config, warm: &Config, targets: &[Target], settings: &Settings
             cost += (0..3)
                 .map(|k| w[k] * (target[k] - p[k]).powi(2))
                 .sum::<f64>();
+        }
+        if let Some(w) = t.floor {
+            let z = world_point(f, &t.point_in_body_m)[2];
+            if z < 0.0 {
+                cost += w * z * z;
+            }
         }
         if let Some((target, w)) = t.orientation {
             cost += w * rotation_error(target, f.quat_wxyz)
@@ -382,6 +405,7 @@ mod tests {
                 point_in_body_m: [0.0; 3],
                 position: Some((frames[b].pos_m, [1.0; 3])),
                 orientation: Some((frames[b].quat_wxyz, 0.1)),
+                floor: None,
             })
             .collect()
     }
@@ -560,6 +584,7 @@ mod tests {
             point_in_body_m: [0.0; 3],
             position: Some(([0.0, 0.0, 3.0], [1.0; 3])),
             orientation: None,
+            floor: None,
         }];
         let s = Settings::default();
         let bounds = joint_bounds(Some((&c.q_rad, 1.0 / 30.0)), &s);

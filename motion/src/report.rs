@@ -88,6 +88,8 @@ pub struct Report {
     pub joint_limit_violations: usize,
     /// Deepest sole point below the floor over the clip, mm.
     pub foot_penetration_max_mm: f64,
+    /// Height of a planted foot's lowest sole point above the floor, mm (floating feet).
+    pub planted_foot_height_mm: Stat,
     /// Foot sliding while in contact, mm per frame.
     pub foot_slide_mm_per_frame: Stat,
     /// Frames with at least one foot in contact.
@@ -112,6 +114,18 @@ fn config(f: &crate::RefFrame) -> Config {
         pelvis_quat_wxyz: f.pelvis_quat_wxyz,
         q_rad: f.q_rad,
     }
+}
+
+/// Lowest sole point of one foot above the floor, m.
+fn sole_height(c: &Config, foot_body: &str) -> f64 {
+    let frames = c.body_frames();
+    g1_model::body_index(foot_body).map_or(f64::NAN, |b| {
+        let f = frames[b];
+        crate::retarget::SOLE_POINTS_IN_FOOT_M
+            .iter()
+            .map(|p| f.pos_m[2] + g1_model::contract::rotate(&f.quat_wxyz, p)[2])
+            .fold(f64::INFINITY, f64::min)
+    })
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -174,6 +188,15 @@ impl Report {
                 (j[0] * j[0] + j[1] * j[1] + j[2] * j[2]).sqrt()
             })
             .collect();
+        let mut planted = Vec::new();
+        for f in &r.frames {
+            let c = config(f);
+            for (side, body) in [(0, "left_ankle_roll_link"), (1, "right_ankle_roll_link")] {
+                if f.foot_contact[side] {
+                    planted.push(sole_height(&c, body) * 1e3);
+                }
+            }
+        }
         let slides: Vec<f64> = slide_mm.iter().copied().filter(|x| x.is_finite()).collect();
         Report {
             source: r.source.clone(),
@@ -186,6 +209,7 @@ impl Report {
             ik_error_by_body: Vec::new(),
             joint_limit_violations: joint_limit_violations(r),
             foot_penetration_max_mm: penetration_mm.iter().copied().fold(0.0, f64::max),
+            planted_foot_height_mm: Stat::of(&planted),
             foot_slide_mm_per_frame: Stat::of(&slides),
             contact_frames: [0, 1].map(|s| r.frames.iter().filter(|f| f.foot_contact[s]).count()),
             joint_speed_peak_rad_s: peak.0,
@@ -293,6 +317,13 @@ impl Report {
         line(
             "foot penetration max, mm",
             format!("{:.2}", self.foot_penetration_max_mm),
+        );
+        line(
+            "planted sole height, mm (mean / max)",
+            format!(
+                "{:.2} / {:.2}",
+                self.planted_foot_height_mm.mean, self.planted_foot_height_mm.max
+            ),
         );
         line(
             "foot slide in contact, mm/frame",

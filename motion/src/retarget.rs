@@ -40,6 +40,16 @@ pub const SOLE_POINTS_IN_FOOT_M: [[f64; 3]; 6] = [
 /// The toe point the human toe maps to: 0.1 m forward of the ankle-roll origin, on the sole.
 pub const TOE_POINT_IN_FOOT_M: [f64; 3] = [0.1, 0.0, g1_model::SOLE_Z_IN_ANKLE_ROLL_M];
 
+/// Height of [`TOE_POINT_IN_FOOT_M`] above the floor at which a foot pitched by `pitch_rad`
+/// (positive: toe down) touches the floor with its lowest sole point, m.
+pub fn toe_height_for_pitch(pitch_rad: f64) -> f64 {
+    let s = pitch_rad.sin();
+    SOLE_POINTS_IN_FOOT_M
+        .iter()
+        .map(|p| (p[0] - TOE_POINT_IN_FOOT_M[0]) * s)
+        .fold(0.0, f64::max)
+}
+
 /// A human keypoint mapped to a point on a G1 body, with its position weight in stage 1 (pelvis
 /// and feet) and stage 2 (all).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -130,6 +140,8 @@ pub struct Settings {
     pub contact: HumanContactRule,
     /// Orientation weights: pelvis, torso, foot in flight, foot in contact.
     pub orientation_weights: [f64; 4],
+    /// Weight of the one-sided floor penalty on each sole point (m⁻²).
+    pub floor_weight: f64,
     /// Frames over which a foot target eases into and out of its pinned contact point.
     pub contact_blend_frames: usize,
     /// Half-width of the taper of the no-penetration lift, frames.
@@ -147,6 +159,7 @@ impl Default for Settings {
             smoothing_sigma_frames: 1.0,
             contact: HumanContactRule::default(),
             orientation_weights: [0.5, 0.5, 0.5, 3.0],
+            floor_weight: 100.0,
             contact_blend_frames: 4,
             lift_taper_frames: 6,
         }
@@ -697,6 +710,16 @@ pub fn retarget(
         }
     }
 
+    // No toe target below the floor, and high enough that the foot, at its target pitch, keeps
+    // its sole's front edge (pitch > 0, heel up) or heel (pitch < 0) on or above the floor.
+    for (side, map_index) in [(0usize, 5usize), (1, 6)] {
+        for k in 0..n {
+            let pitch = feet[k][side].map_or(0.0, |(ypr, _)| ypr[1]);
+            let t = &mut targets[k][map_index];
+            t[2] = t[2].max(toe_height_for_pitch(pitch));
+        }
+    }
+
     let body_of: Vec<usize> = BODY_MAP
         .iter()
         .map(|m| body_index(m.body).ok_or_else(|| format_error("g1-model", m.body, "no such body")))
@@ -723,6 +746,7 @@ pub fn retarget(
             point_in_body_m: [0.0; 3],
             position: None,
             orientation: q.map(|q| (q, w)),
+            floor: None,
         };
         orient.push(with_orientation(pelvis_b, pelvis_frame(f), w_pelvis));
         for (side, b) in [(0, lfoot_b), (1, rfoot_b)] {
@@ -749,14 +773,30 @@ pub fn retarget(
                         point_in_body_m: map.point_in_body_m,
                         position: Some((targets[k][m], [w; 3])),
                         orientation: None,
+                        floor: None,
                     })
                 })
                 .collect()
         };
+        // The soles stay on or above the floor (a one-sided penalty, in both stages).
+        let floor: Vec<Target> = [lfoot_b, rfoot_b]
+            .iter()
+            .flat_map(|&body| {
+                SOLE_POINTS_IN_FOOT_M.map(|p| Target {
+                    body,
+                    point_in_body_m: p,
+                    position: None,
+                    orientation: None,
+                    floor: Some(settings.floor_weight),
+                })
+            })
+            .collect();
         let mut stage1 = positions(true);
         stage1.extend_from_slice(&orient);
+        stage1.extend_from_slice(&floor);
         let mut stage2 = positions(false);
         stage2.extend_from_slice(&orient);
+        stage2.extend_from_slice(&floor);
         stage2.push(torso);
 
         let (start, bounds, ik_settings) = match prev {

@@ -4,8 +4,11 @@
 //!   the G1 standing under PD for 10 s, then report what happened).
 //! - `trainer scene --task T -o scene.xml`: write a task scene's MJCF.
 //! - `trainer bench-sim`: the simulation benchmark (raw `mj_step`, batched worlds, Python peer).
+//! - `trainer retarget INPUT --task T -o REF --report report.json`: human motion → G1 reference
+//!   placed in the task scene, with a quality report and pictures.
 
 mod bench;
+mod retarget;
 
 use std::path::PathBuf;
 
@@ -49,6 +52,9 @@ enum Cmd {
     },
     /// Benchmark raw and batched stepping, with the Python `mujoco` package as the peer.
     BenchSim(bench::Args),
+    /// Retarget a human motion (.pt, .npz, .bvh; or read a G1 .csv) to a G1 reference placed in
+    /// a task scene, with a quality report and pictures.
+    Retarget(retarget::Args),
     /// Write a freshly initialised policy checkpoint (the method's network) for a task.
     Init {
         /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
@@ -78,6 +84,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Cmd::BenchSim(args) => bench::run(&args),
+        Cmd::Retarget(args) => retarget::run(&args).map(|_| ()),
         Cmd::Init {
             task,
             output,

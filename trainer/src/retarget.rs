@@ -1,0 +1,375 @@
+//! `trainer retarget`: a human motion (GVHMR `.pt`, AMASS-style `.npz`, BVH, or an already
+//! retargeted 36-column G1 `.csv`) → a G1 reference placed in a task scene, with a quality
+//! report (table, JSON) and two pictures (a strip of frames, per-frame metric curves).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use g1_model::mjcf::{Scene, Task};
+use motion::align::{self, Anchor};
+use motion::human::{HumanKeypoints, Keypoint, KeypointFrame};
+use motion::ik::Config;
+use motion::report::Report;
+use motion::retarget::{self, Placement, Retargeted};
+use motion::{Reference, csv};
+use serde::Deserialize;
+
+/// Arguments of `trainer retarget`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Input motion: GVHMR `hmr4d_results.pt`, AMASS-style `.npz`, `.bvh`, or a 36-column G1
+    /// `.csv` (read as it is: no IK).
+    pub input: PathBuf,
+    /// Task whose scene the motion is placed in: flat, kick-target, football, backflip,
+    /// box-jump, handstand or log-walk.
+    #[arg(long)]
+    pub task: Task,
+    /// Output reference: a tracc reference file, or a 36-column G1 CSV if it ends in `.csv`.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Write the quality report as JSON here (and the pictures beside it).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Frame rate of inputs that do not carry one (`.pt`, `.csv`), frames/s.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Placement: `start` (first frame at the scene's start, facing +x) or
+    /// `event:FRAME:BODY` (BODY over the task object at FRAME; BODY one of pelvis, torso,
+    /// left_palm, right_palm, left_foot, right_foot).
+    #[arg(long)]
+    pub align: Option<String>,
+    /// Task file (JSON) giving the object's position and the placement:
+    /// `{"object_xy_m": [x, y], "align": "event:40:right_foot"}` (both optional).
+    #[arg(long)]
+    pub task_file: Option<PathBuf>,
+    /// BVH units in metres per unit (default: detected).
+    #[arg(long)]
+    pub bvh_scale: Option<f64>,
+    /// Floor: `drift` removes a slow drift of the reconstruction's floor height (±1 s
+    /// windows; the default, except for box-jump and log-walk, whose people stand on raised
+    /// objects); `constant` keeps one ground offset for the whole clip.
+    #[arg(long)]
+    pub floor: Option<Floor>,
+    /// Do not write the pictures.
+    #[arg(long)]
+    pub no_figures: bool,
+}
+
+/// How the floor height is found.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Floor {
+    /// One offset for the whole clip.
+    Constant,
+    /// Follow a slow drift of the floor height.
+    Drift,
+}
+
+/// The task file's placement fields.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TaskFile {
+    /// Anchor of the task object in the floor plane, m (see `motion::align::anchor_xy`).
+    object_xy_m: Option<[f64; 2]>,
+    /// `start` or `event:FRAME:BODY`.
+    align: Option<String>,
+}
+
+/// What was read.
+enum Input {
+    Human(HumanKeypoints),
+    Robot(Reference),
+}
+
+fn load(args: &Args) -> Result<Input> {
+    let path = &args.input;
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let name = path.display().to_string();
+    Ok(match ext.as_str() {
+        "pt" | "pth" => Input::Human(motion::pt::read(path, args.fps)?.to_keypoints(&name)?.0),
+        "npz" => Input::Human(motion::npz::read(path)?.to_keypoints(&name)?.0),
+        "bvh" => Input::Human(motion::bvh::read(
+            path,
+            &motion::bvh::BvhOptions {
+                scale_to_m: args.bvh_scale,
+                ..Default::default()
+            },
+        )?),
+        "csv" => Input::Robot(csv::read(path, args.fps, motion::ContactRule::default())?),
+        _ => bail!(
+            "{name}: unknown motion format `.{ext}` (expected .pt, .npz, .bvh or .csv)"
+        ),
+    })
+}
+
+/// Write text atomically (temporary file, then rename).
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("write {}", PathBuf::from(&tmp).display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("write {}", path.display()))
+}
+
+/// Run `trainer retarget`; returns the report.
+pub fn run(args: &Args) -> Result<Report> {
+    let task_file: TaskFile = match &args.task_file {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("{}: not a task file", p.display()))?
+        }
+        None => TaskFile::default(),
+    };
+    let mut scene = Scene::default_for(args.task);
+    if let Some(xy) = task_file.object_xy_m {
+        scene = align::with_anchor_xy(&scene, xy);
+    }
+    let anchor = Anchor::parse(
+        args.align
+            .as_deref()
+            .or(task_file.align.as_deref())
+            .unwrap_or("start"),
+    )?;
+
+    let mut input = load(args)?;
+    let floor = args.floor.unwrap_or(match args.task {
+        Task::BoxJump | Task::LogWalk => Floor::Constant,
+        _ => Floor::Drift,
+    });
+    if let (Input::Human(h), Floor::Drift) = (&mut input, floor) {
+        let worst = motion::human::remove_floor_drift(&mut h.frames, h.fps, 1.0);
+        println!("  floor drift removed: up to {:.1} mm", worst * 1e3);
+    }
+    let wall = std::time::Instant::now();
+    let mut rt = match input {
+        Input::Human(h) => {
+            let bar = indicatif::ProgressBar::new(h.frames.len() as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "  retargeting {bar:40} {pos}/{len} frames {per_sec}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let rt = retarget::retarget(&h, None, &retarget::Settings::default(), |k, _| {
+                bar.set_position(k as u64)
+            })?;
+            bar.finish_and_clear();
+            rt
+        }
+        Input::Robot(reference) => Retargeted {
+            human: HumanKeypoints {
+                fps: reference.fps,
+                source: reference.source.clone(),
+                frames: Vec::new(),
+            },
+            targets_m: Vec::new(),
+            achieved_m: Vec::new(),
+            lift_m: vec![0.0; reference.frames.len()],
+            scales: retarget::ChainScales {
+                legs: 1.0,
+                torso: 1.0,
+                arms: 1.0,
+                human_lengths_m: retarget::robot_chain_lengths(),
+            },
+            placement: Placement {
+                yaw_rad: 0.0,
+                translation_m: [0.0; 3],
+            },
+            reference,
+        },
+    };
+    let retarget_s = wall.elapsed().as_secs_f64();
+    let placement = align::placement(&rt, &scene, anchor)?;
+    align::apply(&mut rt, &placement);
+
+    let is_csv = args
+        .output
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    if is_csv {
+        write_atomically(&args.output, csv::to_csv(&rt.reference).as_bytes())?;
+    } else {
+        rt.reference.save(&args.output)?;
+    }
+    let report = if rt.targets_m.is_empty() {
+        let mut r = Report::of_reference(&rt.reference);
+        r.placement = Some(rt.placement);
+        r
+    } else {
+        Report::of_retarget(&rt)
+    };
+    println!(
+        "retargeted {} ({} frames at {} fps) for the `{}` scene in {:.2} s ({:.0} frames/s)",
+        args.input.display(),
+        rt.reference.frames.len(),
+        rt.reference.fps,
+        args.task,
+        retarget_s,
+        rt.reference.frames.len() as f64 / retarget_s.max(1e-9)
+    );
+    print!("{}", report.table());
+    println!(
+        "  placement                              yaw {:.3} rad, shift ({:.3}, {:.3}) m; scene anchor at ({:.3}, {:.3}) m",
+        placement.yaw_rad,
+        placement.translation_m[0],
+        placement.translation_m[1],
+        align::anchor_xy(&scene)[0],
+        align::anchor_xy(&scene)[1]
+    );
+    println!("  wrote {}", args.output.display());
+    let base = args.report.clone().unwrap_or_else(|| args.output.clone());
+    if let Some(p) = &args.report {
+        let json = serde_json::to_string_pretty(&report).context("serialise the report")?;
+        write_atomically(p, json.as_bytes())?;
+        println!("  wrote {}", p.display());
+    }
+    if !args.no_figures {
+        let strip = base.with_extension("strip.png");
+        let metrics = base.with_extension("metrics.png");
+        figure_strip(&rt, &strip)?;
+        metric_plots(&report, &metrics)?;
+        println!("  wrote {} and {}", strip.display(), metrics.display());
+    }
+    Ok(report)
+}
+
+const HUMAN: [u8; 3] = [31, 119, 180];
+const ROBOT: [u8; 3] = [255, 127, 14];
+const CONTACT: [u8; 3] = [214, 39, 40];
+
+fn bones(f: &KeypointFrame, dx: f64, color: [u8; 3], width_px: u32) -> Vec<plot::Segment> {
+    Keypoint::ALL
+        .iter()
+        .filter_map(|k| {
+            let p = k.parent()?;
+            let (a, b) = (f[p.index()], f[k.index()]);
+            Some(plot::Segment {
+                a: [a[0] + dx, a[2]],
+                b: [b[0] + dx, b[2]],
+                color,
+                width_px,
+            })
+        })
+        .collect()
+}
+
+/// A strip of frames seen from the side (x forward, z up): the human (blue, left) beside the
+/// G1 (orange, right), planted feet in red, the floor line.
+pub fn figure_strip(rt: &Retargeted, path: &Path) -> Result<()> {
+    let n = rt.reference.frames.len();
+    let count = n.min(8);
+    let panels: Vec<plot::Panel> = (0..count)
+        .map(|i| {
+            let k = if count > 1 { i * (n - 1) / (count - 1) } else { 0 };
+            let f = &rt.reference.frames[k];
+            let c = Config {
+                pelvis_in_world_m: f.pelvis_in_world_m,
+                pelvis_quat_wxyz: f.pelvis_quat_wxyz,
+                q_rad: f.q_rad,
+            };
+            let robot = retarget::robot_keypoints(&c);
+            let centre = f.pelvis_in_world_m[0];
+            let mut segments = Vec::new();
+            let mut points = Vec::new();
+            if let Some(h) = rt.human.frames.get(k) {
+                segments.extend(bones(h, -0.55 - h[0][0], HUMAN, 2));
+            }
+            segments.extend(bones(&robot, 0.45 - centre, ROBOT, 3));
+            for (side, toe) in [(0, Keypoint::LeftToe), (1, Keypoint::RightToe)] {
+                if f.foot_contact[side] {
+                    let p = robot[toe.index()];
+                    points.push(([p[0] + 0.45 - centre, p[2]], CONTACT));
+                }
+            }
+            plot::Panel {
+                title: format!("t {:.2} s", k as f64 / rt.reference.fps),
+                segments,
+                points,
+            }
+        })
+        .collect();
+    plot::figure_strip(
+        path,
+        &panels,
+        4,
+        plot::View {
+            x_range_m: (-1.25, 1.25),
+            y_range_m: (-0.1, 2.0),
+            ground_y_m: Some(0.0),
+            panel_px: (320, 280),
+        },
+    )
+    .with_context(|| format!("draw {}", path.display()))
+}
+
+/// Per-frame quality curves.
+pub fn metric_plots(r: &Report, path: &Path) -> Result<()> {
+    let t = |k: usize| k as f64 / r.fps;
+    let series = |name: &str, v: &[f64], color: [u8; 3]| plot::Series {
+        name: name.into(),
+        points: v.iter().enumerate().map(|(k, y)| (t(k), *y)).collect(),
+        color,
+    };
+    let chart = |title: &str, y: &str, s: Vec<plot::Series>| plot::Chart {
+        title: title.into(),
+        x_label: "time, s".into(),
+        y_label: y.into(),
+        series: s,
+    };
+    let pf = &r.per_frame;
+    let contact = |side: usize, offset: f64| -> Vec<f64> {
+        pf.contact
+            .iter()
+            .map(|c| f64::from(u8::from(c[side])) + offset)
+            .collect()
+    };
+    let limit = vec![
+        motion::ik::Settings::default().max_joint_speed_rad_s;
+        pf.max_joint_speed_rad_s.len()
+    ];
+    let mut charts = Vec::new();
+    if !pf.ik_error_mm.is_empty() {
+        charts.push(chart(
+            "IK position error (mean of mapped bodies)",
+            "mm",
+            vec![series("error", &pf.ik_error_mm, plot::PALETTE[0])],
+        ));
+    }
+    charts.extend([
+        chart(
+            "Foot penetration below the floor",
+            "mm",
+            vec![series("depth", &pf.penetration_mm, plot::PALETTE[3])],
+        ),
+        chart(
+            "Foot slide while planted",
+            "mm/frame",
+            vec![series("slide", &pf.slide_mm, plot::PALETTE[2])],
+        ),
+        chart(
+            "Largest joint speed",
+            "rad/s",
+            vec![
+                series("speed", &pf.max_joint_speed_rad_s, plot::PALETTE[1]),
+                series("limit", &limit, plot::PALETTE[7]),
+            ],
+        ),
+        chart(
+            "Root jerk",
+            "m/s^3",
+            vec![series("jerk", &pf.root_jerk_m_s3, plot::PALETTE[4])],
+        ),
+        chart(
+            "Foot contact",
+            "planted",
+            vec![
+                series("left", &contact(0, 0.0), plot::PALETTE[0]),
+                series("right", &contact(1, 0.05), plot::PALETTE[1]),
+            ],
+        ),
+    ]);
+    plot::line_charts(path, &charts, 2).with_context(|| format!("draw {}", path.display()))
+}
