@@ -22,7 +22,11 @@ use crate::{MotionError, format_error};
 /// a whole number is that whole number.
 fn snap_fps(fps: f64) -> f64 {
     let r = fps.round();
-    if r > 0.0 && ((fps - r) / r).abs() < 1e-4 { r } else { fps }
+    if r > 0.0 && ((fps - r) / r).abs() < 1e-4 {
+        r
+    } else {
+        fps
+    }
 }
 
 /// How to interpret a BVH file.

@@ -293,7 +293,12 @@ pub fn remove_floor_drift(frames: &mut [KeypointFrame], fps: f64, window_s: f64)
     let floor: Vec<f64> = (0..n)
         .map(|k| {
             let (mut acc, mut total) = (0.0, 0.0);
-            for (i, g) in raw.iter().enumerate().take((k + w + 1).min(n)).skip(k.saturating_sub(w)) {
+            for (i, g) in raw
+                .iter()
+                .enumerate()
+                .take((k + w + 1).min(n))
+                .skip(k.saturating_sub(w))
+            {
                 let d = i as f64 - k as f64;
                 let wt = (-0.5 * (d / sigma).powi(2)).exp();
                 acc += wt * g;

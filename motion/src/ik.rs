@@ -211,8 +211,9 @@ fn accumulate(
                     ek[d - 3] = 1.0;
                     cross(ek, r)[2]
                 }
-                _ => joint_column(frames, &chain[..n], d - 6)
-                    .map_or(0.0, |(a, o)| cross(a, [p[0] - o[0], p[1] - o[1], p[2] - o[2]])[2]),
+                _ => joint_column(frames, &chain[..n], d - 6).map_or(0.0, |(a, o)| {
+                    cross(a, [p[0] - o[0], p[1] - o[1], p[2] - o[2]])[2]
+                }),
             });
         }
         if let Some((target, w)) = t.orientation {

@@ -140,7 +140,24 @@ fn batched(
     Ok(env_steps as f64 / start.elapsed().as_secs_f64())
 }
 
-fn peer(python: &PathBuf, xml: &std::path::Path, mode: &str, seconds: f64) -> Result<f64> {
+/// Run a Python peer script with arguments; its standard output, or its standard error as the
+/// failure.
+pub fn run_python(python: &std::path::Path, script: &str, args: &[String]) -> Result<String> {
+    let out = Command::new(python)
+        .args(["-c", script])
+        .args(args)
+        .output()
+        .with_context(|| format!("start {}", python.display()))?;
+    if !out.status.success() {
+        bail!(
+            "peer failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+fn peer(python: &std::path::Path, xml: &std::path::Path, mode: &str, seconds: f64) -> Result<f64> {
     let cmd = g1_model::motor::stand_hold(&g1_model::pose::DEFAULT_STANDING.q_rad);
     let kp: Vec<f64> = cmd.iter().map(|c| c.kp).collect();
     let kd: Vec<f64> = cmd.iter().map(|c| c.kd).collect();
@@ -153,23 +170,18 @@ fn peer(python: &PathBuf, xml: &std::path::Path, mode: &str, seconds: f64) -> Re
                 .join(",")
         )
     };
-    let out = Command::new(python)
-        .args(["-c", PEER])
-        .arg(xml)
-        .arg(seconds.to_string())
-        .arg(mode)
-        .arg(g1_model::pose::DEFAULT_STANDING.name)
-        .arg(fmt(&kp))
-        .arg(fmt(&kd))
-        .output()
-        .with_context(|| format!("start {}", python.display()))?;
-    if !out.status.success() {
-        bail!(
-            "peer failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
+    let text = run_python(
+        python,
+        PEER,
+        &[
+            xml.display().to_string(),
+            seconds.to_string(),
+            mode.into(),
+            g1_model::pose::DEFAULT_STANDING.name.into(),
+            fmt(&kp),
+            fmt(&kd),
+        ],
+    )?;
     let rate = text
         .split("\"steps_per_s\":")
         .nth(1)

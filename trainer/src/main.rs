@@ -1,13 +1,15 @@
 //! `trainer`: tracc's pipeline binary.
 //!
-//! - `trainer demo`: the main job on its embedded default (for now: load a task scene and hold
-//!   the G1 standing under PD for 10 s, then report what happened).
+//! - `trainer demo`: the main job on its embedded default (for now: retarget the bundled sample
+//!   motion into a task scene, then hold the G1 standing there under PD for 10 s, and report).
 //! - `trainer scene --task T -o scene.xml`: write a task scene's MJCF.
 //! - `trainer bench-sim`: the simulation benchmark (raw `mj_step`, batched worlds, Python peer).
 //! - `trainer retarget INPUT --task T -o REF --report report.json`: human motion → G1 reference
 //!   placed in the task scene, with a quality report and pictures.
+//! - `trainer bench-retarget`: retargeting speed on one core, beside `mink` (Python).
 
 mod bench;
+mod bench_retarget;
 mod retarget;
 
 use std::path::PathBuf;
@@ -29,7 +31,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// The main job on the embedded default: hold the G1 standing in a task scene.
+    /// The main job on the embedded default: retarget the sample motion into a task scene and
+    /// hold the G1 standing there.
     Demo {
         /// Task scene to load.
         #[arg(long, default_value = "box-jump")]
@@ -55,6 +58,8 @@ enum Cmd {
     /// Retarget a human motion (.pt, .npz, .bvh; or read a G1 .csv) to a G1 reference placed in
     /// a task scene, with a quality report and pictures.
     Retarget(retarget::Args),
+    /// Benchmark retargeting speed on one core, with `mink` (GMR's IK) as the Python peer.
+    BenchRetarget(bench_retarget::Args),
     /// Write a freshly initialised policy checkpoint (the method's network) for a task.
     Init {
         /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
@@ -85,6 +90,7 @@ fn main() -> Result<()> {
         }
         Cmd::BenchSim(args) => bench::run(&args),
         Cmd::Retarget(args) => retarget::run(&args).map(|_| ()),
+        Cmd::BenchRetarget(args) => bench_retarget::run(&args),
         Cmd::Init {
             task,
             output,
@@ -113,8 +119,42 @@ fn main() -> Result<()> {
     }
 }
 
+/// The demo's first step: retarget the bundled sample motion (the real GVHMR clip when
+/// `../shared/motion` is present, else the BVH clip that ships with `bvh_anim`) into the scene.
+fn demo_retarget(task: Task, out: &std::path::Path) -> Result<()> {
+    let pt = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/motion/tennis_hmr4d_results.pt");
+    let input = if pt.is_file() {
+        pt
+    } else if let Some(bvh) = motion::bvh::fixture_path() {
+        bvh
+    } else {
+        println!(
+            "tracc demo: no sample motion found (no ../shared/motion, no bvh_anim clip); retargeting skipped"
+        );
+        return Ok(());
+    };
+    println!("tracc demo: retargeting {} to the G1", input.display());
+    retarget::run(&retarget::Args {
+        input,
+        task,
+        output: out.join("reference.ref"),
+        report: Some(out.join("reference.json")),
+        fps: 30.0,
+        align: None,
+        task_file: None,
+        bvh_scale: None,
+        floor: None,
+        no_figures: false,
+    })?;
+    println!();
+    Ok(())
+}
+
 fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<()> {
     use std::fmt::Write as _;
+    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
+    demo_retarget(task, out)?;
     let scene = Scene::default_for(task);
     let robot = RobotOptions::default();
     let xml = scene.to_mjcf(&robot);

@@ -99,9 +99,7 @@ fn load(args: &Args) -> Result<Input> {
             },
         )?),
         "csv" => Input::Robot(csv::read(path, args.fps, motion::ContactRule::default())?),
-        _ => bail!(
-            "{name}: unknown motion format `.{ext}` (expected .pt, .npz, .bvh or .csv)"
-        ),
+        _ => bail!("{name}: unknown motion format `.{ext}` (expected .pt, .npz, .bvh or .csv)"),
     })
 }
 
@@ -109,7 +107,8 @@ fn load(args: &Args) -> Result<Input> {
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("write {}", PathBuf::from(&tmp).display()))?;
+    std::fs::write(&tmp, bytes)
+        .with_context(|| format!("write {}", PathBuf::from(&tmp).display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("write {}", path.display()))
 }
 
@@ -119,7 +118,8 @@ pub fn run(args: &Args) -> Result<Report> {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("{}: not a task file", p.display()))?
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a task file", p.display()))?
         }
         None => TaskFile::default(),
     };
@@ -263,7 +263,11 @@ pub fn figure_strip(rt: &Retargeted, path: &Path) -> Result<()> {
     let count = n.min(8);
     let panels: Vec<plot::Panel> = (0..count)
         .map(|i| {
-            let k = if count > 1 { i * (n - 1) / (count - 1) } else { 0 };
+            let k = if count > 1 {
+                i * (n - 1) / (count - 1)
+            } else {
+                0
+            };
             let f = &rt.reference.frames[k];
             let c = Config {
                 pelvis_in_world_m: f.pelvis_in_world_m,
@@ -326,10 +330,8 @@ pub fn metric_plots(r: &Report, path: &Path) -> Result<()> {
             .map(|c| f64::from(u8::from(c[side])) + offset)
             .collect()
     };
-    let limit = vec![
-        motion::ik::Settings::default().max_joint_speed_rad_s;
-        pf.max_joint_speed_rad_s.len()
-    ];
+    let limit =
+        vec![motion::ik::Settings::default().max_joint_speed_rad_s; pf.max_joint_speed_rad_s.len()];
     let mut charts = Vec::new();
     if !pf.ik_error_mm.is_empty() {
         charts.push(chart(

@@ -6,9 +6,10 @@
 //!   (`torch==2.13.0` plus the two small CUDA runtime libraries `libtorch_cpu` links).
 //! - `demo`: setup, then the main job on its embedded default (`trainer demo`).
 //! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
-//! - `bench`: setup plus the Python peer (`mujoco==4.0.1` in a venv under `.deps/`), then
-//!   `trainer bench-sim`, the policy inference benchmark (`cargo bench --bench policy`) and
-//!   `runtime bench` (tick compute, shared-memory round trip, 60 s of 30 Hz loop jitter).
+//! - `bench`: setup plus the Python peers (`mujoco==4.0.1`, `mink`, `daqp` in a venv under
+//!   `.deps/`), then `trainer bench-sim`, `trainer bench-retarget`, the policy inference
+//!   benchmark (`cargo bench --bench policy`) and `runtime bench` (tick compute, shared-memory
+//!   round trip, 60 s of 30 Hz loop jitter).
 
 use std::fs;
 use std::io::Read;
@@ -122,8 +123,9 @@ const LIBTORCH: Dep = Dep {
     files: &[("build-version", "2.13.0\n")],
 };
 
-/// Python peer for the simulation benchmark (same MuJoCo version).
-const PEER_REQUIREMENTS: &[&str] = &["mujoco==4.0.1", "numpy"];
+/// Python peers for the benchmarks: the simulation (same MuJoCo version) and retargeting
+/// (`mink`, the differential IK GMR uses, with the `daqp` QP solver).
+const PEER_REQUIREMENTS: &[&str] = &["mujoco==4.0.1", "numpy", "mink==1.3.0", "daqp==0.11.0"];
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -150,20 +152,22 @@ fn main() -> Result<()> {
             setup(&root)?;
             let python = peer_python(&root)?;
             let python = python.to_string_lossy().into_owned();
-            cargo(
-                &root,
-                &[
-                    "run",
-                    "--release",
-                    "--package",
-                    "trainer",
-                    "--",
-                    "bench-sim",
-                    "--python",
-                    &python,
-                ],
-                rest,
-            )?;
+            for (bench, extra) in [("bench-sim", rest), ("bench-retarget", &[][..])] {
+                cargo(
+                    &root,
+                    &[
+                        "run",
+                        "--release",
+                        "--package",
+                        "trainer",
+                        "--",
+                        bench,
+                        "--python",
+                        &python,
+                    ],
+                    extra,
+                )?;
+            }
             cargo(
                 &root,
                 &["bench", "--package", "trainer", "--bench", "policy"],

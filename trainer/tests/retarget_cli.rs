@@ -1,0 +1,205 @@
+//! End-to-end tests of `trainer retarget`: real inputs in, a placed reference, a JSON report
+//! and pictures out; the CSV round trip; bad inputs refused by name without touching outputs.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use motion::Reference;
+
+fn trainer(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(args)
+        .env_remove("LD_LIBRARY_PATH")
+        .output()
+        .expect("run trainer")
+}
+
+fn ok(out: &Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "trainer failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tracc-retarget-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create a temporary folder");
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temporary paths are UTF-8")
+}
+
+fn is_png(p: &Path) -> bool {
+    std::fs::read(p).is_ok_and(|b| b.len() > 1000 && b.starts_with(b"\x89PNG\r\n\x1a\n"))
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(p).expect("read the report");
+    serde_json::from_str(&text).expect("the report is JSON")
+}
+
+#[test]
+fn the_bvh_fixture_becomes_a_placed_reference_with_report_and_pictures_and_its_csv_round_trips() {
+    let Some(bvh) = motion::bvh::fixture_path() else {
+        eprintln!("note: the bvh_anim fixture is not in the cargo registry; skipped");
+        return;
+    };
+    let d = tmp("bvh");
+    let (reference, report) = (d.join("mocap.ref"), d.join("mocap.json"));
+    let out = ok(&trainer(&[
+        "retarget",
+        s(&bvh),
+        "--task",
+        "football",
+        "-o",
+        s(&reference),
+        "--report",
+        s(&report),
+    ]));
+    assert!(out.contains("joint-limit violations"), "{out}");
+    let r = Reference::load(&reference).unwrap();
+    assert_eq!((r.frames.len(), r.fps), (455, 30.0));
+    let j = json(&report);
+    assert_eq!(j["frames"], 455);
+    assert_eq!(j["joint_limit_violations"], 0);
+    assert!(j["foot_penetration_max_mm"].as_f64().unwrap() < 1e-6);
+    assert!(j["ik_position_error_mm"]["mean"].as_f64().unwrap() < 80.0);
+    assert_eq!(
+        j["per_frame"]["penetration_mm"].as_array().unwrap().len(),
+        455
+    );
+    assert!(is_png(&d.join("mocap.strip.png")) && is_png(&d.join("mocap.metrics.png")));
+    // Start placement: the first pelvis at the scene's start, heading +x.
+    let p0 = r.frames[0].pelvis_in_world_m;
+    assert!(p0[0].abs() < 1e-9 && p0[1].abs() < 1e-9, "{p0:?}");
+
+    // The same run written as a 36-column CSV, read back through the CLI, is the same motion.
+    let csv = d.join("mocap.csv");
+    ok(&trainer(&[
+        "retarget",
+        s(&bvh),
+        "--task",
+        "football",
+        "-o",
+        s(&csv),
+        "--no-figures",
+    ]));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().count(), 455);
+    assert!(text.lines().all(|l| l.split(',').count() == 36));
+    let back = d.join("back.ref");
+    ok(&trainer(&[
+        "retarget",
+        s(&csv),
+        "--task",
+        "football",
+        "-o",
+        s(&back),
+        "--no-figures",
+    ]));
+    let b = Reference::load(&back).unwrap();
+    assert_eq!(b.frames.len(), r.frames.len());
+    let mut worst = 0.0f64;
+    for (x, y) in r.frames.iter().zip(&b.frames) {
+        for k in 0..3 {
+            worst = worst.max((x.pelvis_in_world_m[k] - y.pelvis_in_world_m[k]).abs());
+        }
+        for k in 0..4 {
+            worst = worst.max((x.pelvis_quat_wxyz[k] - y.pelvis_quat_wxyz[k]).abs());
+        }
+        for k in 0..29 {
+            worst = worst.max((x.q_rad[k] - y.q_rad[k]).abs());
+        }
+    }
+    assert!(worst < 1e-6, "CSV round trip differs by {worst}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn the_real_gvhmr_clip_is_retargeted_and_placed_on_the_kick_pad() {
+    let pt = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/motion/tennis_hmr4d_results.pt");
+    if !pt.is_file() {
+        eprintln!("note: {} is absent; skipped", pt.display());
+        return;
+    }
+    let d = tmp("pt");
+    let (reference, report) = (d.join("tennis.ref"), d.join("tennis.json"));
+    let task = d.join("task.json");
+    std::fs::write(
+        &task,
+        r#"{"object_xy_m": [0.9, 0.2], "align": "event:100:right_foot"}"#,
+    )
+    .unwrap();
+    let out = ok(&trainer(&[
+        "retarget",
+        s(&pt),
+        "--task",
+        "kick-target",
+        "--task-file",
+        s(&task),
+        "-o",
+        s(&reference),
+        "--report",
+        s(&report),
+    ]));
+    eprintln!("{out}");
+    let r = Reference::load(&reference).unwrap();
+    assert_eq!(r.frames.len(), 312);
+    // The right foot is over the moved pad's anchor at frame 100.
+    let foot = r.frames[100].bodies_in_world_m[5];
+    assert!(
+        (foot[0] - 0.9).abs() < 1e-9 && (foot[1] - 0.2).abs() < 1e-9,
+        "{foot:?}"
+    );
+    let j = json(&report);
+    assert_eq!(j["joint_limit_violations"], 0);
+    assert!(j["foot_penetration_max_mm"].as_f64().unwrap() < 1e-6);
+    assert!(j["foot_slide_mm_per_frame"]["mean"].as_f64().unwrap() < 1.0);
+    assert!(j["planted_foot_height_mm"]["mean"].as_f64().unwrap() < 5.0);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn bad_inputs_are_refused_by_name_and_leave_existing_outputs_alone() {
+    let d = tmp("bad");
+    let out_ref = d.join("keep.ref");
+    std::fs::write(&out_ref, b"previous result").unwrap();
+    let cut = d.join("cut.pt");
+    std::fs::write(&cut, b"PK\x03\x04 truncated").unwrap();
+    let e = trainer(&["retarget", s(&cut), "--task", "flat", "-o", s(&out_ref)]);
+    assert!(!e.status.success());
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(err.contains("cut.pt"), "{err}");
+    let odd = d.join("motion.fbx");
+    std::fs::write(&odd, b"x").unwrap();
+    let e = trainer(&["retarget", s(&odd), "--task", "flat", "-o", s(&out_ref)]);
+    assert!(String::from_utf8_lossy(&e.stderr).contains("unknown motion format"));
+    let short = d.join("short.csv");
+    std::fs::write(&short, "1,2,3\n").unwrap();
+    let e = trainer(&["retarget", s(&short), "--task", "flat", "-o", s(&out_ref)]);
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(
+        err.contains("short.csv: line 1: expected 36 columns"),
+        "{err}"
+    );
+    let e = trainer(&[
+        "retarget",
+        s(&short),
+        "--task",
+        "flat",
+        "-o",
+        s(&out_ref),
+        "--align",
+        "middle",
+    ]);
+    assert!(String::from_utf8_lossy(&e.stderr).contains("`middle`"));
+    assert_eq!(std::fs::read(&out_ref).unwrap(), b"previous result");
+    let _ = std::fs::remove_dir_all(&d);
+}
