@@ -489,6 +489,62 @@ pub fn write_reference(
     Ok(())
 }
 
+/// Assemble a whole observation `obs[..layout.obs_dim()]` — proprioception, the task block,
+/// the reference block (zeros from τ on) — as both the trainer's environment and the runtime's
+/// controller do: this is the one place the order is written down. The robot's hands and feet
+/// are expected from [`crate::kinematics::hands_feet`] at the measured joint angles.
+pub fn write_observation(
+    layout: &Layout,
+    proprio: &Proprio,
+    task_obs: &[f32],
+    clock: &ReferenceClock,
+    reference: &ReferenceTargets,
+    robot: &ReferenceTargets,
+    obs: &mut [f32],
+) -> Result<(), (Block, ContractError)> {
+    if obs.len() < layout.obs_dim() {
+        return Err((
+            Block::Proprio,
+            ContractError::Length {
+                what: "observation",
+                expected: layout.obs_dim(),
+                got: obs.len(),
+            },
+        ));
+    }
+    write_proprio(proprio, obs).map_err(|e| (Block::Proprio, e))?;
+    if task_obs.len() != layout.task_dim() {
+        return Err((
+            Block::Task,
+            ContractError::Length {
+                what: "task block",
+                expected: layout.task_dim(),
+                got: task_obs.len(),
+            },
+        ));
+    }
+    if let Some(index) = task_obs.iter().position(|x| !x.is_finite()) {
+        return Err((
+            Block::Task,
+            ContractError::NonFinite {
+                field: "task",
+                index,
+            },
+        ));
+    }
+    let t0 = layout.task_offset();
+    obs[t0..t0 + layout.task_dim()].copy_from_slice(task_obs);
+    let r0 = layout.reference_offset();
+    write_reference(
+        clock,
+        reference,
+        &proprio.root_quat_wxyz,
+        robot,
+        &mut obs[r0..r0 + REFERENCE_DIM],
+    )
+    .map_err(|e| (Block::Reference, e))
+}
+
 /// Zero the reference block of a whole observation (what the runtime does from τ on).
 pub fn mask_reference(layout: &Layout, obs: &mut [f32]) {
     let start = layout.reference_offset();

@@ -325,6 +325,19 @@ impl World {
         }
     }
 
+    /// The full integration state (`mj_getState` with `mjSTATE_INTEGRATION`): restoring it with
+    /// [`World::restore_physics`] reproduces the following steps exactly (checkpoints).
+    pub fn physics_state(&self) -> Result<Vec<f64>> {
+        Ok(self.data.get_state(mujoco::StateSpec::INTEGRATION)?)
+    }
+
+    /// Restore a state saved by [`World::physics_state`] and recompute derived quantities.
+    pub fn restore_physics(&mut self, state: &[f64]) -> Result<()> {
+        self.data.set_state(mujoco::StateSpec::INTEGRATION, state)?;
+        self.data.forward()?;
+        Ok(())
+    }
+
     /// The motor torques applied in the last physics step, motor order, N·m.
     pub fn applied_torques_nm(&self) -> [f64; NUM_JOINTS] {
         let ctrl = self.data.ctrl();
@@ -475,6 +488,33 @@ impl BatchSim {
                     .unwrap_or_else(|| Box::new(SimError::Invalid("unknown world error".into())));
                 Err(SimError::World { world, source })
             }
+        }
+    }
+
+    /// Run `f(i, world_i, &mut items[i])` for every world on the pool (`items.len()` must equal
+    /// the number of worlds). Each call sees only its own world and item, so the result does
+    /// not depend on the thread count. The error of the lowest-index failing world is returned.
+    pub fn for_each_with<T: Send, E: Send>(
+        &mut self,
+        items: &mut [T],
+        f: impl Fn(usize, &mut World, &mut T) -> std::result::Result<(), E> + Sync,
+    ) -> std::result::Result<(), (usize, Option<E>)> {
+        if items.len() != self.worlds.len() {
+            return Err((items.len(), None));
+        }
+        let worlds = &mut self.worlds;
+        let mut results: Vec<Option<E>> = (0..items.len()).map(|_| None).collect();
+        self.pool.install(|| {
+            worlds
+                .par_iter_mut()
+                .zip(items.par_iter_mut())
+                .zip(results.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, ((w, item), r))| *r = f(i, w, item).err());
+        });
+        match results.iter().position(Option::is_some) {
+            None => Ok(()),
+            Some(i) => Err((i, results[i].take())),
         }
     }
 

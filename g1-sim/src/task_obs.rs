@@ -83,6 +83,11 @@ impl TaskObserver {
         self.latched = false;
     }
 
+    /// Restore the latch (resuming a saved episode).
+    pub fn set_latched(&mut self, latched: bool) {
+        self.latched = latched;
+    }
+
     /// Whether the task's latched event has happened this episode.
     pub fn latched(&self) -> bool {
         self.latched

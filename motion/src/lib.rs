@@ -18,6 +18,7 @@ pub mod report;
 pub mod retarget;
 pub mod rotation;
 pub mod smpl;
+pub mod synthetic;
 
 use std::path::Path;
 
@@ -227,6 +228,63 @@ impl Reference {
             source: source.into(),
             frames,
         })
+    }
+
+    /// The reference at time `t_s` (clamped to the clip): positions, joint angles and
+    /// velocities interpolated linearly between the neighbouring frames, the pelvis quaternion
+    /// by normalised linear interpolation (sign-aligned), contacts from the nearer frame.
+    pub fn sample(&self, t_s: f64) -> RefFrame {
+        let n = self.frames.len();
+        let x = (t_s * self.fps).clamp(0.0, (n - 1) as f64);
+        let k = (x.floor() as usize).min(n - 1);
+        let (a, b) = (&self.frames[k], &self.frames[(k + 1).min(n - 1)]);
+        let u = x - k as f64;
+        if u == 0.0 {
+            return *a;
+        }
+        let lerp = |p: f64, q: f64| p + u * (q - p);
+        let lerp3 = |p: [f64; 3], q: [f64; 3]| core::array::from_fn(|i| lerp(p[i], q[i]));
+        let dot: f64 = (0..4)
+            .map(|i| a.pelvis_quat_wxyz[i] * b.pelvis_quat_wxyz[i])
+            .sum();
+        let sign = if dot < 0.0 { -1.0 } else { 1.0 };
+        RefFrame {
+            pelvis_in_world_m: lerp3(a.pelvis_in_world_m, b.pelvis_in_world_m),
+            pelvis_quat_wxyz: normalise(core::array::from_fn(|i| {
+                lerp(a.pelvis_quat_wxyz[i], sign * b.pelvis_quat_wxyz[i])
+            })),
+            q_rad: core::array::from_fn(|i| lerp(a.q_rad[i], b.q_rad[i])),
+            dq_rad_s: core::array::from_fn(|i| lerp(a.dq_rad_s[i], b.dq_rad_s[i])),
+            bodies_in_world_m: core::array::from_fn(|i| {
+                lerp3(a.bodies_in_world_m[i], b.bodies_in_world_m[i])
+            }),
+            foot_contact: if u < 0.5 {
+                a.foot_contact
+            } else {
+                b.foot_contact
+            },
+        }
+    }
+
+    /// Pelvis velocity at `t_s` by central differences of [`Reference::sample`] over one frame:
+    /// linear in the world frame (m/s) and angular in the pelvis frame (rad/s), as MuJoCo's
+    /// free joint stores them.
+    pub fn root_velocity(&self, t_s: f64) -> ([f64; 3], [f64; 3]) {
+        let h = 0.5 / self.fps;
+        let (t0, t1) = ((t_s - h).max(0.0), (t_s + h).min(self.duration_s()));
+        let dt = t1 - t0;
+        if dt <= 0.0 {
+            return ([0.0; 3], [0.0; 3]);
+        }
+        let (a, b) = (self.sample(t0), self.sample(t1));
+        let lin = core::array::from_fn(|i| (b.pelvis_in_world_m[i] - a.pelvis_in_world_m[i]) / dt);
+        // q_b = q_a ⊗ exp(ω_body dt): ω_body = log(q_a⁻¹ ⊗ q_b) / dt.
+        let rel = g1_model::kinematics::quat_mul(
+            &rotation::conj(a.pelvis_quat_wxyz),
+            &b.pelvis_quat_wxyz,
+        );
+        let aa = rotation::axis_angle_from_quat(rel);
+        (lin, aa.map(|x| x / dt))
     }
 
     /// Duration, s (time of the last frame).

@@ -8,7 +8,7 @@
 //! Time is the tick count × the control period (an injected clock: no wall time is read).
 
 use g1_model::contract::{
-    self, ACTION_DIM, Layout, MAX_OBS_DIM, Proprio, REFERENCE_DIM, ReferenceClock, ReferenceTargets,
+    self, ACTION_DIM, Layout, MAX_OBS_DIM, Proprio, ReferenceClock, ReferenceTargets,
 };
 use g1_model::kinematics::{Frame, hands_feet};
 use g1_model::task::Task;
@@ -278,8 +278,6 @@ impl Controller {
             prev_action: self.prev_action,
         };
         let obs = &mut self.obs[..l.obs_dim()];
-        contract::write_proprio(&p, obs).map_err(|_| DampingReason::NonFiniteState(0))?;
-        obs[l.task_offset()..l.task_offset() + l.task_dim()].copy_from_slice(task_obs);
         let clock = ReferenceClock {
             t_s,
             tau_s: self.cfg.tau_s,
@@ -295,15 +293,13 @@ impl Controller {
                 &q,
             ),
         };
-        let r0 = l.reference_offset();
-        contract::write_reference(
-            &clock,
-            &targets,
-            &quat,
-            &robot,
-            &mut obs[r0..r0 + REFERENCE_DIM],
-        )
-        .map_err(|_| DampingReason::NonFiniteState(2))?;
+        contract::write_observation(&l, &p, task_obs, &clock, &targets, &robot, obs).map_err(
+            |(block, _)| match block {
+                contract::Block::Proprio => DampingReason::NonFiniteState(0),
+                contract::Block::Task => DampingReason::TaskObservation,
+                contract::Block::Reference => DampingReason::NonFiniteState(2),
+            },
+        )?;
         // The heapless buffer holds MAX_OBS_DIM ≥ obs_dim values, so this cannot fail.
         let _ = rec.obs.extend_from_slice(obs);
 

@@ -1,6 +1,10 @@
 //! # trainer (library)
 //!
-//! The learning side of tracc: the policy network in `tch` ([`policy`]). PPO, environments and
-//! the training stages come in later issues; the `trainer` binary wraps this library.
+//! The learning side of tracc: the policy network in `tch` ([`policy`]), the batched tracking
+//! environment ([`env`]), PPO ([`ppo`]) and the training stages ([`train`]); the `trainer`
+//! binary wraps this library.
 
+pub mod env;
 pub mod policy;
+pub mod ppo;
+pub mod train;

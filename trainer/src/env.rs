@@ -1,0 +1,749 @@
+//! The tracking environment: N G1 worlds in a task scene following one reference motion.
+//!
+//! Control runs at 30 Hz over physics at 240 Hz with the robot's motor PD
+//! ([`g1_sim::BatchSim`]); observations are assembled by the shared contract
+//! ([`g1_model::contract::write_observation`], the same function the runtime's controller
+//! calls), actions become joint-position targets by [`g1_model::contract::action_to_targets`]
+//! and motor commands with the convention gains ([`g1_model::motor::hold`]), as on the robot.
+//!
+//! Reward (DeepMimic style): `r = Σₘ wₘ·exp(−kₘ·eₘ) / Σₘ wₘ` over joint pose, joint velocity,
+//! end effectors (hands and feet relative to the pelvis, each in its own heading frame) and root
+//! (pelvis position, plus a tenth of the squared orientation error), each `eₘ` a mean-squared
+//! error. Episodes end on a fall (uprightness or pelvis height), on a large root or
+//! end-effector error (terminations), or at the end of the reference (a time-out, which PPO
+//! bootstraps). Resets are by reference-state init — a frame drawn uniformly from the usable
+//! prefix, the robot put in that frame's pose and velocity — or at the first frame only.
+
+use g1_model::NUM_JOINTS;
+use g1_model::contract::ACTION_DIM;
+use g1_model::contract::{
+    self, Layout, Proprio, ReferenceClock, ReferenceTargets, action_to_targets,
+};
+use g1_model::kinematics::{Frame, hands_feet};
+use g1_model::mjcf::{RobotOptions, Scene, Task};
+use g1_sim::task_obs::TaskObserver;
+use g1_sim::{BatchSim, G1Sim, RobotState, World};
+use motion::Reference;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Names of the tracking terms, in reward order.
+pub const TERMS: [&str; 4] = ["pose", "velocity", "end_effector", "root"];
+
+/// How episodes start.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResetMode {
+    /// Reference-state init: a frame drawn uniformly from the usable prefix.
+    ReferenceStateInit,
+    /// The first reference frame only.
+    FirstFrame,
+}
+
+/// Tracking reward and episode settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackingConfig {
+    /// Term weights wₘ (pose, velocity, end effector, root).
+    pub weights: [f64; 4],
+    /// Term sensitivities kₘ (per unit of mean-squared error).
+    pub sensitivities: [f64; 4],
+    /// Resets.
+    pub reset: ResetMode,
+    /// Fraction of the reference a reference-state init may start in (the usable prefix).
+    pub rsi_prefix: f64,
+    /// A fall: pelvis uprightness below this.
+    pub fall_uprightness: f64,
+    /// A fall: pelvis this far below the reference pelvis, m.
+    pub fall_height_m: f64,
+    /// Terminate when the pelvis is this far from the reference pelvis, m.
+    pub max_root_error_m: f64,
+    /// Terminate when the mean end-effector error exceeds this, m.
+    pub max_end_effector_error_m: f64,
+    /// Release time τ, s (`None`: the reference's duration, i.e. tracked to the end).
+    pub tau_s: Option<f64>,
+    /// Half-width of the uniform joint-angle noise added at each reset, rad.
+    pub reset_noise_rad: f64,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        TrackingConfig {
+            weights: [0.5, 0.1, 0.2, 0.2],
+            sensitivities: [20.0, 0.1, 40.0, 20.0],
+            reset: ResetMode::ReferenceStateInit,
+            rsi_prefix: 1.0,
+            fall_uprightness: 0.5,
+            fall_height_m: 0.3,
+            max_root_error_m: 0.5,
+            max_end_effector_error_m: 0.4,
+            tau_s: None,
+            reset_noise_rad: 0.02,
+        }
+    }
+}
+
+/// Errors of the environment, naming what went wrong where.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The simulation failed.
+    #[error("simulation: {0}")]
+    Sim(#[from] g1_sim::SimError),
+    /// A non-finite value.
+    #[error("non-finite {what} in env {env}")]
+    NonFinite {
+        /// What (an observation field or a reward term).
+        what: String,
+        /// Which environment.
+        env: usize,
+    },
+    /// Bad configuration or input.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, EnvError>;
+
+/// Per-environment episode state (saved in training checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeState {
+    /// Reference time at the episode's start, s.
+    pub start_t_s: f64,
+    /// Control steps taken in this episode.
+    pub steps: u64,
+    /// The previous action.
+    pub prev_action: Vec<f32>,
+    /// Undiscounted return so far.
+    pub ret: f64,
+    /// Sums of the tracking terms' rewards so far.
+    pub term_sums: [f64; 4],
+    /// The task observer's latch.
+    pub latched: bool,
+    /// Position of the reset generator (ChaCha8 word position).
+    pub rng_word_pos: u128,
+}
+
+/// A finished episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Episode {
+    /// Control steps.
+    pub steps: u64,
+    /// Undiscounted return.
+    pub ret: f64,
+    /// Mean per-step reward of each tracking term.
+    pub term_means: [f64; 4],
+    /// Ended by a termination (fall or tracking loss) rather than a time-out.
+    pub terminated: bool,
+    /// Episode time at the end, s.
+    pub end_t_s: f64,
+}
+
+struct Slot {
+    ep: EpisodeState,
+    rng: ChaCha8Rng,
+    observer: TaskObserver,
+    obs: Vec<f32>,
+    final_obs: Vec<f32>,
+    action: [f32; ACTION_DIM],
+    reward: f32,
+    errors: [f64; 4],
+    terms: [f64; 4],
+    terminated: bool,
+    truncated: bool,
+    finished: Option<Episode>,
+}
+
+/// The batched tracking environment.
+pub struct TrackingEnv {
+    batch: BatchSim,
+    reference: Reference,
+    layout: Layout,
+    cfg: TrackingConfig,
+    seed: u64,
+    slots: Vec<Slot>,
+    task_dim: usize,
+}
+
+impl std::fmt::Debug for TrackingEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrackingEnv")
+            .field("envs", &self.slots.len())
+            .field("layout", &self.layout)
+            .finish()
+    }
+}
+
+/// One step's outputs, per environment.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepOut {
+    /// Rewards.
+    pub rewards: Vec<f32>,
+    /// The episode ended by a termination after this step.
+    pub terminated: Vec<bool>,
+    /// The episode ended by a time-out after this step.
+    pub truncated: Vec<bool>,
+    /// For ended episodes, the last observation before the reset (row-major, `obs_dim` each;
+    /// zeros for the others): time-outs bootstrap from it.
+    pub final_obs: Vec<f32>,
+    /// Mean-squared errors of the four terms, per environment.
+    pub errors: Vec<[f64; 4]>,
+    /// Each term's reward exp(−k·e), per environment.
+    pub terms: Vec<[f64; 4]>,
+    /// Episodes that ended in this step.
+    pub episodes: Vec<Episode>,
+}
+
+fn robot_targets(s: &RobotState) -> ReferenceTargets {
+    ReferenceTargets {
+        root_in_world_m: s.pelvis_in_world_m,
+        hands_feet_in_world_m: hands_feet(
+            &Frame {
+                pos_m: s.pelvis_in_world_m,
+                quat_wxyz: s.pelvis_quat_wxyz,
+            },
+            &s.q_rad,
+        ),
+    }
+}
+
+fn reference_targets(f: &motion::RefFrame) -> ReferenceTargets {
+    // TRACKED_BODIES: pelvis, torso, left palm, right palm, left foot, right foot.
+    ReferenceTargets {
+        root_in_world_m: f.pelvis_in_world_m,
+        hands_feet_in_world_m: [
+            f.bodies_in_world_m[2],
+            f.bodies_in_world_m[3],
+            f.bodies_in_world_m[4],
+            f.bodies_in_world_m[5],
+        ],
+    }
+}
+
+/// Tracking errors (mean-squared) of a robot state against a reference frame.
+pub fn tracking_errors(s: &RobotState, r: &motion::RefFrame) -> [f64; 4] {
+    let n = NUM_JOINTS as f64;
+    let pose = (0..NUM_JOINTS)
+        .map(|i| (s.q_rad[i] - r.q_rad[i]).powi(2))
+        .sum::<f64>()
+        / n;
+    let vel = (0..NUM_JOINTS)
+        .map(|i| (s.dq_rad_s[i] - r.dq_rad_s[i]).powi(2))
+        .sum::<f64>()
+        / n;
+    let robot = robot_targets(s);
+    let refr = reference_targets(r);
+    let mut ee = 0.0;
+    for k in 0..4 {
+        let rel = |t: &ReferenceTargets, q: &[f64; 4]| {
+            let p = t.hands_feet_in_world_m[k];
+            let o = t.root_in_world_m;
+            contract::world_to_heading(q, &[p[0] - o[0], p[1] - o[1], p[2] - o[2]])
+        };
+        let a = rel(&robot, &s.pelvis_quat_wxyz);
+        let b = rel(&refr, &r.pelvis_quat_wxyz);
+        ee += (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>();
+    }
+    ee /= 12.0;
+    let pos = (0..3)
+        .map(|i| (s.pelvis_in_world_m[i] - r.pelvis_in_world_m[i]).powi(2))
+        .sum::<f64>()
+        / 3.0;
+    let q_err = motion::ik::rotation_error(r.pelvis_quat_wxyz, s.pelvis_quat_wxyz);
+    let angle2 = q_err.iter().map(|x| x * x).sum::<f64>();
+    [pose, vel, ee, pos + 0.1 * angle2]
+}
+
+/// The tracking reward and its terms from the errors.
+pub fn tracking_reward(errors: &[f64; 4], cfg: &TrackingConfig) -> (f64, [f64; 4]) {
+    let terms: [f64; 4] = core::array::from_fn(|m| (-cfg.sensitivities[m] * errors[m]).exp());
+    let wsum: f64 = cfg.weights.iter().sum();
+    let r = (0..4).map(|m| cfg.weights[m] * terms[m]).sum::<f64>() / wsum;
+    (r, terms)
+}
+
+impl TrackingEnv {
+    /// `n_envs` worlds in `task`'s default scene on `threads` threads, following `reference`.
+    pub fn new(
+        task: Task,
+        reference: Reference,
+        cfg: TrackingConfig,
+        n_envs: usize,
+        threads: usize,
+        seed: u64,
+    ) -> Result<TrackingEnv> {
+        Self::with_scene(
+            &Scene::default_for(task),
+            reference,
+            cfg,
+            n_envs,
+            threads,
+            seed,
+        )
+    }
+
+    /// As [`TrackingEnv::new`] in a given scene.
+    pub fn with_scene(
+        scene: &Scene,
+        reference: Reference,
+        cfg: TrackingConfig,
+        n_envs: usize,
+        threads: usize,
+        seed: u64,
+    ) -> Result<TrackingEnv> {
+        if reference.frames.len() < 2 {
+            return Err(EnvError::Invalid(format!(
+                "{}: a reference needs at least 2 frames",
+                reference.source
+            )));
+        }
+        let sim = G1Sim::from_scene(scene, &RobotOptions::default())?;
+        let task = scene.task();
+        let layout = Layout::new(task);
+        let first = reset_state(&reference, 0.0);
+        let batch = BatchSim::new(&sim, n_envs, threads, &first)?;
+        let slots = (0..n_envs)
+            .map(|i| {
+                Ok(Slot {
+                    ep: EpisodeState {
+                        start_t_s: 0.0,
+                        steps: 0,
+                        prev_action: vec![0.0; ACTION_DIM],
+                        ret: 0.0,
+                        term_sums: [0.0; 4],
+                        latched: false,
+                        rng_word_pos: 0,
+                    },
+                    rng: g1_sim::world_rng(seed, i),
+                    observer: TaskObserver::new(task, sim.model())?,
+                    obs: vec![0.0; layout.obs_dim()],
+                    final_obs: vec![0.0; layout.obs_dim()],
+                    action: [0.0; ACTION_DIM],
+                    reward: 0.0,
+                    errors: [0.0; 4],
+                    terms: [0.0; 4],
+                    terminated: false,
+                    truncated: false,
+                    finished: None,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(TrackingEnv {
+            batch,
+            reference,
+            task_dim: layout.task_dim(),
+            layout,
+            cfg,
+            seed,
+            slots,
+        })
+    }
+
+    /// Observation size.
+    pub fn obs_dim(&self) -> usize {
+        self.layout.obs_dim()
+    }
+
+    /// Number of environments.
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Whether there are none (never, once constructed).
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    /// The reference followed.
+    pub fn reference(&self) -> &Reference {
+        &self.reference
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &TrackingConfig {
+        &self.cfg
+    }
+
+    /// Change the reset mode (the fine-tuning stage resets at the first frame only).
+    pub fn set_reset_mode(&mut self, reset: ResetMode) {
+        self.cfg.reset = reset;
+    }
+
+    /// Current observations, row-major `[N, obs_dim]`, into `out`.
+    pub fn observations_into(&self, out: &mut Vec<f32>) {
+        out.clear();
+        for s in &self.slots {
+            out.extend_from_slice(&s.obs);
+        }
+    }
+
+    /// Threads of the physics pool.
+    pub fn threads(&self) -> usize {
+        self.batch.threads()
+    }
+
+    /// Reset every environment (a new episode each, by the reset mode).
+    pub fn reset_all(&mut self) -> Result<()> {
+        let (reference, cfg, layout, task_dim) =
+            (&self.reference, &self.cfg, &self.layout, self.task_dim);
+        self.batch
+            .for_each_with(&mut self.slots, |i, w, slot| {
+                begin_episode(w, slot, reference, cfg)?;
+                observe(w, slot, reference, cfg, layout, task_dim, false).map_err(|e| in_env(e, i))
+            })
+            .map_err(|(i, e)| e.unwrap_or_else(|| EnvError::Invalid(format!("env {i}"))))
+    }
+
+    /// Apply actions (row-major `[N, 29]`, normalised), advance one control period, compute
+    /// rewards and terminations, reset ended episodes and observe.
+    pub fn step(&mut self, actions: &[f32]) -> Result<StepOut> {
+        let n = self.slots.len();
+        if actions.len() != n * ACTION_DIM {
+            return Err(EnvError::Invalid(format!(
+                "actions: {} values for {n} envs × {ACTION_DIM}",
+                actions.len()
+            )));
+        }
+        for (slot, a) in self.slots.iter_mut().zip(actions.chunks_exact(ACTION_DIM)) {
+            slot.action.copy_from_slice(a);
+        }
+        let (reference, cfg, layout, task_dim) =
+            (&self.reference, &self.cfg, &self.layout, self.task_dim);
+        self.batch
+            .for_each_with(&mut self.slots, |i, w, slot| {
+                step_one(i, w, slot, reference, cfg, layout, task_dim)
+            })
+            .map_err(|(i, e)| e.unwrap_or_else(|| EnvError::Invalid(format!("env {i}"))))?;
+        let d = self.layout.obs_dim();
+        let mut out = StepOut {
+            rewards: Vec::with_capacity(n),
+            terminated: Vec::with_capacity(n),
+            truncated: Vec::with_capacity(n),
+            final_obs: vec![0.0; n * d],
+            errors: Vec::with_capacity(n),
+            terms: Vec::with_capacity(n),
+            episodes: Vec::new(),
+        };
+        for (i, s) in self.slots.iter_mut().enumerate() {
+            out.rewards.push(s.reward);
+            out.terminated.push(s.terminated);
+            out.truncated.push(s.truncated);
+            out.errors.push(s.errors);
+            out.terms.push(s.terms);
+            if s.terminated || s.truncated {
+                out.final_obs[i * d..(i + 1) * d].copy_from_slice(&s.final_obs);
+            }
+            if let Some(e) = s.finished.take() {
+                out.episodes.push(e);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Everything needed to continue exactly from here: per env the physics state and the
+    /// episode state.
+    pub fn save_state(&self) -> Result<(Vec<Vec<f64>>, Vec<EpisodeState>, Vec<Vec<f32>>)> {
+        let physics = self
+            .batch
+            .worlds()
+            .iter()
+            .map(World::physics_state)
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        let episodes = self
+            .slots
+            .iter()
+            .map(|s| EpisodeState {
+                latched: s.observer.latched(),
+                rng_word_pos: s.rng.get_word_pos(),
+                ..s.ep.clone()
+            })
+            .collect();
+        let obs = self.slots.iter().map(|s| s.obs.clone()).collect();
+        Ok((physics, episodes, obs))
+    }
+
+    /// Restore a state from [`TrackingEnv::save_state`].
+    pub fn restore_state(
+        &mut self,
+        physics: &[Vec<f64>],
+        episodes: &[EpisodeState],
+        obs: &[Vec<f32>],
+    ) -> Result<()> {
+        let n = self.slots.len();
+        if physics.len() != n || episodes.len() != n || obs.len() != n {
+            return Err(EnvError::Invalid(format!(
+                "saved state for {} / {} / {} envs, this run has {n}",
+                physics.len(),
+                episodes.len(),
+                obs.len()
+            )));
+        }
+        for (i, (w, s)) in self
+            .batch
+            .worlds_mut()
+            .iter_mut()
+            .zip(&mut self.slots)
+            .enumerate()
+        {
+            w.restore_physics(&physics[i])?;
+            s.ep = episodes[i].clone();
+            s.observer.set_latched(episodes[i].latched);
+            s.rng = g1_sim::world_rng(self.seed, i);
+            s.rng.set_word_pos(episodes[i].rng_word_pos);
+            if obs[i].len() != s.obs.len() {
+                return Err(EnvError::Invalid(format!(
+                    "saved observation of env {i} has {} values, expected {}",
+                    obs[i].len(),
+                    s.obs.len()
+                )));
+            }
+            s.obs.copy_from_slice(&obs[i]);
+        }
+        Ok(())
+    }
+
+    /// Mutable access to a world (tests inject faults through it).
+    pub fn world_mut(&mut self, i: usize) -> Option<&mut World> {
+        self.batch.world_mut(i)
+    }
+
+    /// Re-observe every environment at its current state (after outside changes).
+    pub fn reobserve(&mut self) -> Result<()> {
+        let (reference, cfg, layout, task_dim) =
+            (&self.reference, &self.cfg, &self.layout, self.task_dim);
+        self.batch
+            .for_each_with(&mut self.slots, |i, w, slot| {
+                observe(w, slot, reference, cfg, layout, task_dim, false).map_err(|e| in_env(e, i))
+            })
+            .map_err(|(i, e)| e.unwrap_or_else(|| EnvError::Invalid(format!("env {i}"))))
+    }
+}
+
+/// The robot state of a reference frame at time `t_s` (pose and velocities).
+pub fn reset_state(reference: &Reference, t_s: f64) -> RobotState {
+    let f = reference.sample(t_s);
+    let (lin, ang) = reference.root_velocity(t_s);
+    RobotState {
+        pelvis_in_world_m: f.pelvis_in_world_m,
+        pelvis_quat_wxyz: f.pelvis_quat_wxyz,
+        pelvis_lin_vel_in_world_m_s: lin,
+        pelvis_ang_vel_in_body_rad_s: ang,
+        q_rad: f.q_rad,
+        dq_rad_s: f.dq_rad_s,
+    }
+}
+
+/// Attribute a non-finite-value error to environment `i`.
+fn in_env(e: EnvError, i: usize) -> EnvError {
+    match e {
+        EnvError::NonFinite { what, .. } => EnvError::NonFinite { what, env: i },
+        other => other,
+    }
+}
+
+fn episode_t(slot: &Slot) -> f64 {
+    slot.ep.start_t_s + slot.ep.steps as f64 * g1_model::CONTROL_DT_S
+}
+
+fn begin_episode(
+    w: &mut World,
+    slot: &mut Slot,
+    reference: &Reference,
+    cfg: &TrackingConfig,
+) -> Result<()> {
+    let duration = reference.duration_s();
+    let start_t_s = match cfg.reset {
+        ResetMode::FirstFrame => 0.0,
+        ResetMode::ReferenceStateInit => {
+            // Frames of the usable prefix from which at least one control step remains.
+            let last = ((cfg.rsi_prefix.clamp(0.0, 1.0) * duration - g1_model::CONTROL_DT_S)
+                * reference.fps)
+                .floor()
+                .max(0.0) as u64;
+            slot.rng.random_range(0..=last) as f64 / reference.fps
+        }
+    };
+    let mut state = reset_state(reference, start_t_s);
+    for (q, spec) in state.q_rad.iter_mut().zip(&g1_model::JOINTS) {
+        *q = spec.clamp_q(*q + cfg.reset_noise_rad * slot.rng.random_range(-1.0..=1.0));
+    }
+    w.reset(&state)?;
+    slot.observer.reset();
+    slot.ep.start_t_s = start_t_s;
+    slot.ep.steps = 0;
+    slot.ep.prev_action.iter_mut().for_each(|a| *a = 0.0);
+    slot.ep.ret = 0.0;
+    slot.ep.term_sums = [0.0; 4];
+    Ok(())
+}
+
+fn observe(
+    w: &World,
+    slot: &mut Slot,
+    reference: &Reference,
+    cfg: &TrackingConfig,
+    layout: &Layout,
+    task_dim: usize,
+    into_final: bool,
+) -> Result<()> {
+    let s = w.state();
+    let mut task = [0f32; contract::MAX_TASK_DIM];
+    slot.observer.write(w, &mut task[..task_dim])?;
+    let t = episode_t(slot);
+    let prev_action: [f32; ACTION_DIM] =
+        core::array::from_fn(|i| slot.ep.prev_action.get(i).copied().unwrap_or(0.0));
+    let p = Proprio {
+        root_pos_in_world_m: s.pelvis_in_world_m,
+        root_quat_wxyz: s.pelvis_quat_wxyz,
+        root_lin_vel_in_body_m_s: contract::rotate_inverse(
+            &s.pelvis_quat_wxyz,
+            &s.pelvis_lin_vel_in_world_m_s,
+        ),
+        root_ang_vel_in_body_rad_s: s.pelvis_ang_vel_in_body_rad_s,
+        q_rad: s.q_rad,
+        dq_rad_s: s.dq_rad_s,
+        prev_action,
+    };
+    let clock = ReferenceClock {
+        t_s: t,
+        tau_s: cfg.tau_s.unwrap_or(reference.duration_s() + 1.0),
+        duration_s: reference.duration_s(),
+    };
+    let reference_now = reference_targets(&reference.sample(t));
+    let out = if into_final {
+        &mut slot.final_obs
+    } else {
+        &mut slot.obs
+    };
+    contract::write_observation(
+        layout,
+        &p,
+        &task[..task_dim],
+        &clock,
+        &reference_now,
+        &robot_targets(&s),
+        out,
+    )
+    .map_err(|(block, e)| EnvError::NonFinite {
+        what: format!("observation ({} block): {e}", block.name()),
+        env: 0,
+    })
+}
+
+fn step_one(
+    i: usize,
+    w: &mut World,
+    slot: &mut Slot,
+    reference: &Reference,
+    cfg: &TrackingConfig,
+    layout: &Layout,
+    task_dim: usize,
+) -> Result<()> {
+    let with_env = |e: EnvError| in_env(e, i);
+    let mut q_target = [0f64; NUM_JOINTS];
+    action_to_targets(&slot.action, &mut q_target).map_err(|e| EnvError::NonFinite {
+        what: format!("action: {e}"),
+        env: i,
+    })?;
+    w.set_command(&g1_model::motor::hold(&q_target));
+    w.step(g1_model::DECIMATION)?;
+    slot.ep.steps += 1;
+    slot.ep.prev_action.copy_from_slice(&slot.action);
+    let s = w.state();
+    let t = episode_t(slot);
+    let r = reference.sample(t);
+    let errors = tracking_errors(&s, &r);
+    let (reward, terms) = tracking_reward(&errors, cfg);
+    if let Some(m) = (0..4).find(|&m| !terms[m].is_finite()) {
+        return Err(EnvError::NonFinite {
+            what: format!("reward term `{}`", TERMS[m]),
+            env: i,
+        });
+    }
+    slot.errors = errors;
+    slot.terms = terms;
+    slot.reward = reward as f32;
+    slot.ep.ret += reward;
+    for m in 0..4 {
+        slot.ep.term_sums[m] += terms[m];
+    }
+    let root_err = (0..3)
+        .map(|k| (s.pelvis_in_world_m[k] - r.pelvis_in_world_m[k]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let fallen = s.uprightness() < cfg.fall_uprightness
+        || s.pelvis_in_world_m[2] < r.pelvis_in_world_m[2] - cfg.fall_height_m;
+    let lost = root_err > cfg.max_root_error_m || errors[2].sqrt() > cfg.max_end_effector_error_m;
+    slot.terminated = fallen || lost || !s.pelvis_in_world_m.iter().all(|x| x.is_finite());
+    slot.truncated = !slot.terminated && t + g1_model::CONTROL_DT_S > reference.duration_s() + 1e-9;
+    if slot.terminated || slot.truncated {
+        observe(w, slot, reference, cfg, layout, task_dim, true).map_err(with_env)?;
+        let steps = slot.ep.steps.max(1) as f64;
+        slot.finished = Some(Episode {
+            steps: slot.ep.steps,
+            ret: slot.ep.ret,
+            term_means: slot.ep.term_sums.map(|x| x / steps),
+            terminated: slot.terminated,
+            end_t_s: t,
+        });
+        begin_episode(w, slot, reference, cfg)?;
+    }
+    observe(w, slot, reference, cfg, layout, task_dim, false).map_err(with_env)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn crouch() -> Reference {
+        motion::synthetic::crouch(2.0, 0.12, 30.0).unwrap()
+    }
+
+    #[test]
+    fn a_reset_at_a_reference_frame_tracks_it_perfectly() {
+        let r = crouch();
+        let f = r.sample(0.6);
+        let s = reset_state(&r, 0.6);
+        let e = tracking_errors(&s, &f);
+        assert!(e.iter().all(|x| x.abs() < 1e-12), "{e:?}");
+        let (rew, terms) = tracking_reward(&e, &TrackingConfig::default());
+        assert!((rew - 1.0).abs() < 1e-12 && terms.iter().all(|t| (t - 1.0).abs() < 1e-12));
+        // A known error lowers exactly the matching term.
+        let mut s2 = s;
+        s2.q_rad[3] += 0.29;
+        let e2 = tracking_errors(&s2, &f);
+        assert!((e2[0] - 0.29 * 0.29 / 29.0).abs() < 1e-12);
+        let (_, t2) = tracking_reward(&e2, &TrackingConfig::default());
+        assert!((t2[0] - (-20.0 * 0.29 * 0.29 / 29.0f64).exp()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn episodes_time_out_at_the_end_of_the_reference_and_restart() {
+        let cfg = TrackingConfig {
+            reset: ResetMode::FirstFrame,
+            // Never terminate: this test is about time-outs.
+            fall_uprightness: -2.0,
+            fall_height_m: 10.0,
+            max_root_error_m: 10.0,
+            max_end_effector_error_m: 10.0,
+            ..TrackingConfig::default()
+        };
+        let r = motion::synthetic::crouch(0.5, 0.05, 30.0).unwrap();
+        let mut env = TrackingEnv::new(Task::Flat, r, cfg, 2, 1, 7).unwrap();
+        env.reset_all().unwrap();
+        let zeros = vec![0.0; 2 * ACTION_DIM];
+        let mut ended_at = None;
+        for k in 1..=20 {
+            let out = env.step(&zeros).unwrap();
+            assert!(out.rewards.iter().all(|r| r.is_finite() && *r > 0.0));
+            if out.truncated[0] {
+                ended_at = Some(k);
+                assert_eq!(out.episodes.len(), 2);
+                assert!(out.final_obs.iter().any(|x| *x != 0.0));
+                break;
+            }
+        }
+        // 0.5 s at 30 Hz: 15 control steps.
+        assert_eq!(ended_at, Some(15));
+    }
+}

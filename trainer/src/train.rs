@@ -1,0 +1,1136 @@
+//! Training stages: PPO over the batched tracking environment, with a run folder.
+//!
+//! A stage (`track`: the prefix tracker with reference-state init; `finetune-start`: the same
+//! policy continued with resets at the first frame only) writes into its run folder:
+//! `config.json` (everything needed to repeat it), `metrics.csv` (one row per iteration),
+//! `curves.png`, `checkpoints/iter_NNNNNN.safetensors` (policy checkpoints that
+//! `policy-export` reads) and `resume.safetensors`, the complete training state — policy,
+//! normaliser, optimiser moments, every world's physics state and episode, generator
+//! positions — so a killed run continues exactly where its last checkpoint left it.
+//!
+//! Randomness never comes from libtorch's global generator: action noise and minibatch order
+//! are drawn from ChaCha/SplitMix streams keyed by (seed, iteration, step), so the same seed and
+//! thread counts give bit-identical runs.
+
+use std::collections::BTreeMap;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use g1_model::contract::ACTION_DIM;
+use g1_model::mjcf::Task;
+use motion::Reference;
+use policy_export::PolicyConfig;
+use policy_export::checkpoint::Checkpoint;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr_free::standard_normal;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::env::{EpisodeState, ResetMode, TERMS, TrackingConfig, TrackingEnv};
+use crate::policy::Policy;
+use crate::ppo::{self, LrSchedule, PpoConfig};
+
+/// Errors of a training stage: each names what failed and where.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The environment (including non-finite observations and rewards, named).
+    #[error("iteration {iteration}: {source}")]
+    Env {
+        /// The iteration.
+        iteration: usize,
+        /// The cause.
+        source: crate::env::EnvError,
+    },
+    /// PPO (non-finite loss terms, named).
+    #[error("iteration {iteration}: PPO: {source}")]
+    Ppo {
+        /// The iteration.
+        iteration: usize,
+        /// The cause.
+        source: ppo::PpoError,
+    },
+    /// The policy or its checkpoint.
+    #[error(transparent)]
+    Policy(#[from] crate::policy::PolicyError),
+    /// libtorch.
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+    /// The checkpoint format.
+    #[error(transparent)]
+    Checkpoint(#[from] policy_export::Error),
+    /// Files.
+    #[error("{path}: {message}")]
+    File {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// Bad configuration.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, TrainError>;
+
+fn file_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
+    TrainError::File {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Which stage a run is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stage {
+    /// The prefix tracker: reference-state init.
+    Track,
+    /// Fine-tuning from the first frame only.
+    FinetuneStart,
+}
+
+/// Budget presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// For tests: a handful of worlds, a tiny network, a few iterations.
+    Tiny,
+    /// Learns on 2 cores in minutes: 64 worlds, a small transformer.
+    Small,
+    /// The method's budget: 4,096 worlds, the paper network, 1,500 (+ 800) iterations.
+    Paper,
+}
+
+/// Everything a stage needs; written to `config.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// The stage.
+    pub stage: Stage,
+    /// The preset the budget came from.
+    pub preset: Preset,
+    /// Task scene.
+    pub task: String,
+    /// The reference motion file.
+    pub reference: PathBuf,
+    /// Parallel worlds.
+    pub n_envs: usize,
+    /// Physics threads.
+    pub threads: usize,
+    /// libtorch intra-op threads (fixed so runs repeat bit for bit).
+    pub torch_threads: usize,
+    /// Control steps per rollout.
+    pub rollout_steps: usize,
+    /// PPO iterations of this stage.
+    pub iterations: usize,
+    /// Write a checkpoint every this many iterations (and at the end).
+    pub checkpoint_every: usize,
+    /// Seed of everything random.
+    pub seed: u64,
+    /// PPO settings.
+    pub ppo: PpoConfig,
+    /// The network.
+    pub policy: PolicyConfig,
+    /// Reward and episodes.
+    pub tracking: TrackingConfig,
+    /// For `finetune-start`: the run it continues.
+    pub from_run: Option<PathBuf>,
+}
+
+/// The small network: 32-d tokens, 2 layers, 2 heads, a [256, 128] head.
+pub fn small_policy(task: Task) -> PolicyConfig {
+    PolicyConfig {
+        token_dim: 32,
+        encoder_hidden: 64,
+        layers: 2,
+        heads: 2,
+        ff_dim: 128,
+        head_hidden: vec![256, 128],
+        critic_hidden: vec![256, 128],
+        ..PolicyConfig::paper(task)
+    }
+}
+
+/// The tiny network (tests).
+pub fn tiny_policy(task: Task) -> PolicyConfig {
+    PolicyConfig {
+        token_dim: 16,
+        encoder_hidden: 16,
+        layers: 1,
+        heads: 2,
+        ff_dim: 32,
+        head_hidden: vec![32],
+        critic_hidden: vec![32],
+        ..PolicyConfig::paper(task)
+    }
+}
+
+impl TrainConfig {
+    /// A stage's configuration from a preset.
+    pub fn preset(preset: Preset, stage: Stage, task: Task, reference: &Path) -> TrainConfig {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let (n_envs, iterations, policy, ppo, rollout_steps) = match preset {
+            Preset::Tiny => (
+                4,
+                3,
+                tiny_policy(task),
+                PpoConfig {
+                    epochs: 2,
+                    minibatches: 2,
+                    learning_rate: 1e-3,
+                    ..PpoConfig::default()
+                },
+                8,
+            ),
+            Preset::Small => (
+                64,
+                match stage {
+                    Stage::Track => 300,
+                    Stage::FinetuneStart => 100,
+                },
+                small_policy(task),
+                PpoConfig {
+                    learning_rate: 3e-4,
+                    schedule: LrSchedule::AdaptiveKl {
+                        target_kl: 0.01,
+                        min_lr: 1e-5,
+                        max_lr: 1e-3,
+                    },
+                    ..PpoConfig::default()
+                },
+                32,
+            ),
+            Preset::Paper => (
+                4096,
+                match stage {
+                    Stage::Track => 1500,
+                    Stage::FinetuneStart => 800,
+                },
+                PolicyConfig::paper(task),
+                PpoConfig::default(),
+                32,
+            ),
+        };
+        TrainConfig {
+            stage,
+            preset,
+            task: task.name().into(),
+            reference: reference.to_path_buf(),
+            n_envs,
+            threads: cores,
+            torch_threads: cores,
+            rollout_steps,
+            iterations,
+            checkpoint_every: 10,
+            seed: 0,
+            ppo,
+            policy,
+            tracking: TrackingConfig {
+                reset: match stage {
+                    Stage::Track => ResetMode::ReferenceStateInit,
+                    Stage::FinetuneStart => ResetMode::FirstFrame,
+                },
+                ..TrackingConfig::default()
+            },
+            from_run: None,
+        }
+    }
+
+    /// The task.
+    pub fn task(&self) -> Result<Task> {
+        self.task
+            .parse()
+            .map_err(|_| TrainError::Invalid(format!("config: unknown task `{}`", self.task)))
+    }
+}
+
+/// Adam with its moments kept by tracc (so they are checkpointed and restored exactly).
+struct Adam {
+    names: Vec<String>,
+    params: Vec<Tensor>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: i64,
+}
+
+impl Adam {
+    const B1: f64 = 0.9;
+    const B2: f64 = 0.999;
+    const EPS: f64 = 1e-8;
+
+    fn new(policy: &Policy) -> Adam {
+        let mut vars: Vec<(String, Tensor)> = policy.vs.variables().into_iter().collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let m = vars.iter().map(|(_, t)| t.zeros_like()).collect();
+        let v = vars.iter().map(|(_, t)| t.zeros_like()).collect();
+        let (names, params) = vars.into_iter().unzip();
+        Adam {
+            names,
+            params,
+            m,
+            v,
+            step: 0,
+        }
+    }
+
+    fn zero_grad(&mut self) {
+        for p in &self.params {
+            let mut g = p.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+    }
+
+    fn apply(&mut self, lr: f64) {
+        self.step += 1;
+        let c1 = 1.0 - Self::B1.powi(self.step as i32);
+        let c2 = 1.0 - Self::B2.powi(self.step as i32);
+        tch::no_grad(|| {
+            for ((p, m), v) in self.params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
+                let g = p.grad();
+                if !g.defined() {
+                    continue;
+                }
+                *m = &*m * Self::B1 + &g * (1.0 - Self::B1);
+                *v = &*v * Self::B2 + (&g * &g) * (1.0 - Self::B2);
+                let update = (&*m / c1) / ((&*v / c2).sqrt() + Self::EPS) * lr;
+                let _ = p.f_sub_(&update);
+            }
+        });
+    }
+}
+
+/// Per-iteration metrics (one CSV row).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Iteration (1-based, counted over this stage).
+    pub iteration: usize,
+    /// Environment steps so far in this stage.
+    pub env_steps: u64,
+    /// Mean reward per step in this rollout.
+    pub mean_reward: f64,
+    /// Mean undiscounted return of the episodes finished in this rollout.
+    pub episode_return: f64,
+    /// Mean length of those episodes, control steps.
+    pub episode_length: f64,
+    /// Fraction of those episodes that ended by a termination.
+    pub fall_rate: f64,
+    /// Mean per-step reward of each tracking term (pose, velocity, end effector, root).
+    pub terms: [f64; 4],
+    /// Mean policy loss.
+    pub policy_loss: f64,
+    /// Mean value loss.
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// Mean approximate KL.
+    pub approx_kl: f64,
+    /// Mean clip fraction.
+    pub clip_fraction: f64,
+    /// Learning rate at the end.
+    pub learning_rate: f64,
+    /// Mean gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Rollout throughput, env steps / s.
+    pub env_steps_per_s: f64,
+    /// Rollout collection time, s.
+    pub collect_s: f64,
+    /// Of that, in `env.step` (physics with its per-world glue), s.
+    pub env_s: f64,
+    /// Of that, in the network (forward passes), s.
+    pub network_s: f64,
+    /// PPO update time, s.
+    pub update_s: f64,
+}
+
+/// CSV header of [`Metrics`].
+pub const METRICS_HEADER: &str = "iteration,env_steps,mean_reward,episode_return,episode_length,fall_rate,pose,velocity,end_effector,root,policy_loss,value_loss,entropy,approx_kl,clip_fraction,learning_rate,grad_norm,env_steps_per_s,collect_s,env_s,network_s,update_s";
+
+impl Metrics {
+    fn csv_row(&self) -> String {
+        let v = [
+            self.mean_reward,
+            self.episode_return,
+            self.episode_length,
+            self.fall_rate,
+            self.terms[0],
+            self.terms[1],
+            self.terms[2],
+            self.terms[3],
+            self.policy_loss,
+            self.value_loss,
+            self.entropy,
+            self.approx_kl,
+            self.clip_fraction,
+            self.learning_rate,
+            self.grad_norm,
+            self.env_steps_per_s,
+            self.collect_s,
+            self.env_s,
+            self.network_s,
+            self.update_s,
+        ];
+        let mut s = format!("{},{}", self.iteration, self.env_steps);
+        for x in v {
+            s.push(',');
+            s.push_str(&format!("{x}"));
+        }
+        s
+    }
+}
+
+/// Counters and generator state saved with the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Progress {
+    iteration: usize,
+    env_steps: u64,
+    learning_rate: f64,
+    adam_step: i64,
+    episodes: Vec<EpisodeState>,
+    metrics: Vec<Metrics>,
+}
+
+/// A training stage in memory.
+pub struct Trainer {
+    /// The configuration.
+    pub cfg: TrainConfig,
+    /// The policy being trained.
+    pub policy: Policy,
+    env: TrackingEnv,
+    adam: Adam,
+    progress: Progress,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("cfg", &self.cfg)
+            .field("iteration", &self.progress.iteration)
+            .finish()
+    }
+}
+
+/// Standard normal noise from a ChaCha stream (Box–Muller), f32.
+mod rand_distr_free {
+    use rand::Rng;
+
+    /// `n` standard normal samples.
+    pub fn standard_normal(rng: &mut impl Rng, out: &mut [f32]) {
+        for pair in out.chunks_mut(2) {
+            let u1: f64 = rng.random_range(f64::EPSILON..1.0);
+            let u2: f64 = rng.random_range(0.0..1.0);
+            let r = (-2.0 * u1.ln()).sqrt();
+            let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+            pair[0] = (r * c) as f32;
+            if pair.len() > 1 {
+                pair[1] = (r * s) as f32;
+            }
+        }
+    }
+}
+
+fn rng_for(seed: u64, iteration: usize, step: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7261_6e64_6163_7469);
+    rng.set_stream(((iteration as u64) << 20) | step as u64);
+    rng
+}
+
+impl Trainer {
+    /// A new stage: the environment at its first episodes, the policy either fresh (seeded) or
+    /// `init` (the previous stage's).
+    pub fn new(cfg: TrainConfig, reference: Reference, init: Option<Policy>) -> Result<Trainer> {
+        if cfg.n_envs == 0 || cfg.rollout_steps == 0 || cfg.ppo.minibatches == 0 {
+            return Err(TrainError::Invalid(
+                "config: n_envs, rollout_steps and ppo.minibatches must be positive".into(),
+            ));
+        }
+        tch::set_num_threads(cfg.torch_threads.max(1) as i32);
+        let task = cfg.task()?;
+        let policy = match init {
+            Some(p) => p,
+            None => Policy::new(cfg.policy.clone(), cfg.seed as i64)?,
+        };
+        let mut env = TrackingEnv::new(
+            task,
+            reference,
+            cfg.tracking,
+            cfg.n_envs,
+            cfg.threads,
+            cfg.seed,
+        )
+        .map_err(|source| TrainError::Env {
+            iteration: 0,
+            source,
+        })?;
+        env.reset_all().map_err(|source| TrainError::Env {
+            iteration: 0,
+            source,
+        })?;
+        let adam = Adam::new(&policy);
+        let progress = Progress {
+            iteration: 0,
+            env_steps: 0,
+            learning_rate: cfg.ppo.learning_rate,
+            adam_step: 0,
+            episodes: Vec::new(),
+            metrics: Vec::new(),
+        };
+        Ok(Trainer {
+            cfg,
+            policy,
+            env,
+            adam,
+            progress,
+        })
+    }
+
+    /// Iterations done in this stage.
+    pub fn iteration(&self) -> usize {
+        self.progress.iteration
+    }
+
+    /// The metrics so far.
+    pub fn metrics(&self) -> &[Metrics] {
+        &self.progress.metrics
+    }
+
+    /// The environment (benchmarks, tests).
+    pub fn env_mut(&mut self) -> &mut TrackingEnv {
+        &mut self.env
+    }
+
+    /// One PPO iteration: collect a rollout, update, record metrics.
+    pub fn iterate(&mut self) -> Result<&Metrics> {
+        let it = self.progress.iteration + 1;
+        let env_err = |source| TrainError::Env {
+            iteration: it,
+            source,
+        };
+        let (n, t_len) = (self.cfg.n_envs, self.cfg.rollout_steps);
+        let d = self.env.obs_dim();
+        let a = ACTION_DIM;
+        let gamma = self.cfg.ppo.gamma;
+        let mut obs_buf = vec![0f32; t_len * n * d];
+        let mut act_buf = vec![0f32; t_len * n * a];
+        let mut logp_buf = vec![0f32; t_len * n];
+        let mut val_buf = vec![0f32; t_len * n];
+        let mut rew_buf = vec![0f32; t_len * n];
+        let mut done_buf = vec![false; t_len * n];
+        let mut obs = Vec::with_capacity(n * d);
+        let mut noise = vec![0f32; n * a];
+        let (mut env_s, mut net_s) = (0.0, 0.0);
+        let mut episodes = Vec::new();
+        let mut term_sum = [0.0; 4];
+        let collect = Instant::now();
+        for t in 0..t_len {
+            self.env.observations_into(&mut obs);
+            obs_buf[t * n * d..(t + 1) * n * d].copy_from_slice(&obs);
+            let tick = Instant::now();
+            let obs_t = Tensor::from_slice(&obs).view([n as i64, d as i64]);
+            let (mean, value) =
+                tch::no_grad(|| (self.policy.actor_mean(&obs_t), self.policy.value(&obs_t)));
+            standard_normal(&mut rng_for(self.cfg.seed, it, t), &mut noise);
+            let noise_t = Tensor::from_slice(&noise).view([n as i64, a as i64]);
+            let actions = tch::no_grad(|| &mean + self.policy.log_std.exp() * &noise_t);
+            let logp =
+                tch::no_grad(|| ppo::gaussian_log_prob(&mean, &self.policy.log_std, &actions));
+            let actions_v = Vec::<f32>::try_from(actions.flatten(0, -1))?;
+            let logp_v = Vec::<f32>::try_from(logp)?;
+            let value_v = Vec::<f32>::try_from(value)?;
+            net_s += tick.elapsed().as_secs_f64();
+            act_buf[t * n * a..(t + 1) * n * a].copy_from_slice(&actions_v);
+            logp_buf[t * n..(t + 1) * n].copy_from_slice(&logp_v);
+            val_buf[t * n..(t + 1) * n].copy_from_slice(&value_v);
+            let tick = Instant::now();
+            let out = self.env.step(&actions_v).map_err(env_err)?;
+            env_s += tick.elapsed().as_secs_f64();
+            // Time-outs bootstrap from the value of the state they stopped in.
+            let truncated: Vec<usize> = (0..n).filter(|&i| out.truncated[i]).collect();
+            let mut rewards = out.rewards.clone();
+            if !truncated.is_empty() {
+                let tick = Instant::now();
+                let rows: Vec<f32> = truncated
+                    .iter()
+                    .flat_map(|&i| out.final_obs[i * d..(i + 1) * d].iter().copied())
+                    .collect();
+                let v = tch::no_grad(|| {
+                    self.policy
+                        .value(&Tensor::from_slice(&rows).view([truncated.len() as i64, d as i64]))
+                });
+                let v = Vec::<f32>::try_from(v)?;
+                for (k, &i) in truncated.iter().enumerate() {
+                    rewards[i] += (gamma * f64::from(v[k])) as f32;
+                }
+                net_s += tick.elapsed().as_secs_f64();
+            }
+            rew_buf[t * n..(t + 1) * n].copy_from_slice(&rewards);
+            for i in 0..n {
+                done_buf[t * n + i] = out.terminated[i] || out.truncated[i];
+                for m in 0..4 {
+                    term_sum[m] += out.terms[i][m];
+                }
+            }
+            episodes.extend(out.episodes);
+        }
+        self.env.observations_into(&mut obs);
+        let tick = Instant::now();
+        let last_values = Vec::<f32>::try_from(tch::no_grad(|| {
+            self.policy
+                .value(&Tensor::from_slice(&obs).view([n as i64, d as i64]))
+        }))?;
+        net_s += tick.elapsed().as_secs_f64();
+        let collect_s = collect.elapsed().as_secs_f64();
+        let ppo_err = |source| TrainError::Ppo {
+            iteration: it,
+            source,
+        };
+        let (adv, returns) = ppo::gae(
+            &rew_buf,
+            &val_buf,
+            &done_buf,
+            &last_values,
+            n,
+            gamma,
+            self.cfg.ppo.lambda,
+        )
+        .map_err(ppo_err)?;
+        let adv = if self.cfg.ppo.normalize_advantages {
+            ppo::normalize(&adv)
+        } else {
+            adv
+        };
+
+        // PPO update.
+        let update = Instant::now();
+        let total = t_len * n;
+        let obs_all = Tensor::from_slice(&obs_buf).view([total as i64, d as i64]);
+        let act_all = Tensor::from_slice(&act_buf).view([total as i64, a as i64]);
+        let logp_all = Tensor::from_slice(&logp_buf);
+        let val_all = Tensor::from_slice(&val_buf);
+        let adv_all = Tensor::from_slice(&adv);
+        let ret_all = Tensor::from_slice(&returns);
+        let mut acc = [0.0f64; 6];
+        let mut count = 0.0f64;
+        let mut lr = self.progress.learning_rate;
+        for epoch in 0..self.cfg.ppo.epochs {
+            let seed = self.cfg.seed ^ ((it as u64) << 16) ^ epoch as u64;
+            for idx in ppo::minibatch_indices(total, self.cfg.ppo.minibatches, seed) {
+                let idx = Tensor::from_slice(&idx);
+                let o = obs_all.index_select(0, &idx);
+                let mean = self.policy.actor_mean(&o);
+                let new_logp = ppo::gaussian_log_prob(
+                    &mean,
+                    &self.policy.log_std,
+                    &act_all.index_select(0, &idx),
+                );
+                let entropy = ppo::gaussian_entropy(&self.policy.log_std);
+                let new_v = self.policy.value(&o);
+                let terms = ppo::ppo_loss(
+                    &new_logp,
+                    &logp_all.index_select(0, &idx),
+                    &adv_all.index_select(0, &idx),
+                    &new_v,
+                    &val_all.index_select(0, &idx),
+                    &ret_all.index_select(0, &idx),
+                    &entropy,
+                    &self.cfg.ppo,
+                )
+                .map_err(ppo_err)?;
+                self.adam.zero_grad();
+                terms.total.backward();
+                let norm = ppo::clip_grad_norm(&self.adam.params, self.cfg.ppo.max_grad_norm)
+                    .map_err(ppo_err)?;
+                if !norm.is_finite() {
+                    return Err(TrainError::Ppo {
+                        iteration: it,
+                        source: ppo::PpoError::NonFinite {
+                            name: "gradient norm",
+                            index: None,
+                        },
+                    });
+                }
+                self.adam.apply(lr);
+                lr = ppo::adapt_learning_rate(lr, terms.approx_kl, &self.cfg.ppo.schedule);
+                for (k, x) in [
+                    terms.policy,
+                    terms.value,
+                    terms.entropy,
+                    terms.approx_kl,
+                    terms.clip_fraction,
+                    norm,
+                ]
+                .iter()
+                .enumerate()
+                {
+                    acc[k] += x;
+                }
+                count += 1.0;
+            }
+        }
+        // The normaliser follows the data after the update (the update used the statistics the
+        // rollout was collected with).
+        self.policy.norm.update(&obs_buf)?;
+        self.policy.refresh_norm();
+        let update_s = update.elapsed().as_secs_f64();
+
+        let steps = (t_len * n) as u64;
+        self.progress.iteration = it;
+        self.progress.env_steps += steps;
+        self.progress.learning_rate = lr;
+        self.progress.adam_step = self.adam.step;
+        let ne = episodes.len().max(1) as f64;
+        let m = Metrics {
+            iteration: it,
+            env_steps: self.progress.env_steps,
+            mean_reward: f64::from(rew_buf.iter().sum::<f32>()) / total as f64,
+            episode_return: episodes.iter().map(|e| e.ret).sum::<f64>() / ne,
+            episode_length: episodes.iter().map(|e| e.steps as f64).sum::<f64>() / ne,
+            fall_rate: episodes.iter().filter(|e| e.terminated).count() as f64 / ne,
+            terms: term_sum.map(|s| s / total as f64),
+            policy_loss: acc[0] / count.max(1.0),
+            value_loss: acc[1] / count.max(1.0),
+            entropy: acc[2] / count.max(1.0),
+            approx_kl: acc[3] / count.max(1.0),
+            clip_fraction: acc[4] / count.max(1.0),
+            learning_rate: lr,
+            grad_norm: acc[5] / count.max(1.0),
+            env_steps_per_s: steps as f64 / collect_s.max(1e-9),
+            collect_s,
+            env_s,
+            network_s: net_s,
+            update_s,
+        };
+        self.progress.metrics.push(m);
+        self.progress
+            .metrics
+            .last()
+            .ok_or_else(|| TrainError::Invalid("no metrics".into()))
+    }
+
+    /// Serialise the complete training state (see the module docs).
+    pub fn resume_bytes(&self) -> Result<Vec<u8>> {
+        use safetensors::tensor::{Dtype, TensorView};
+        let policy = self.policy.to_checkpoint()?.to_bytes()?;
+        let (physics, episodes, obs) = self.env.save_state().map_err(|source| TrainError::Env {
+            iteration: self.progress.iteration,
+            source,
+        })?;
+        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        owned.push(("policy".into(), Dtype::U8, vec![policy.len()], policy));
+        for (k, name) in self.adam.names.iter().enumerate() {
+            for (which, t) in [("m", &self.adam.m[k]), ("v", &self.adam.v[k])] {
+                let data = Vec::<f32>::try_from(t.flatten(0, -1))?;
+                let bytes: Vec<u8> = data.iter().flat_map(|x| x.to_le_bytes()).collect();
+                owned.push((
+                    format!("adam.{which}.{name}"),
+                    Dtype::F32,
+                    vec![data.len()],
+                    bytes,
+                ));
+            }
+        }
+        let flat64: Vec<u8> = physics
+            .iter()
+            .flatten()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        let width = physics.first().map_or(0, Vec::len);
+        owned.push((
+            "env.physics".into(),
+            Dtype::F64,
+            vec![physics.len(), width],
+            flat64,
+        ));
+        let flat32: Vec<u8> = obs.iter().flatten().flat_map(|x| x.to_le_bytes()).collect();
+        let dim = obs.first().map_or(0, Vec::len);
+        owned.push(("env.obs".into(), Dtype::F32, vec![obs.len(), dim], flat32));
+        let progress = Progress {
+            episodes,
+            ..self.progress.clone()
+        };
+        let mut meta = std::collections::HashMap::new();
+        meta.insert(
+            "progress".to_string(),
+            serde_json::to_string(&progress).map_err(|e| TrainError::Invalid(e.to_string()))?,
+        );
+        meta.insert(
+            "config".to_string(),
+            serde_json::to_string(&self.cfg).map_err(|e| TrainError::Invalid(e.to_string()))?,
+        );
+        let views = owned
+            .iter()
+            .map(|(name, dtype, shape, bytes)| {
+                TensorView::new(*dtype, shape.clone(), bytes)
+                    .map(|v| (name.clone(), v))
+                    .map_err(|e| TrainError::Invalid(format!("resume tensor {name}: {e}")))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        safetensors::serialize(views, Some(meta))
+            .map_err(|e| TrainError::Invalid(format!("resume file: {e}")))
+    }
+
+    /// Rebuild a trainer from [`Trainer::resume_bytes`] (the reference is loaded by the caller
+    /// from the configuration's path).
+    pub fn from_resume_bytes(bytes: &[u8], name: &str, reference: Reference) -> Result<Trainer> {
+        let bad = |m: String| TrainError::File {
+            path: name.into(),
+            message: m,
+        };
+        let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+            .map_err(|e| bad(format!("not a resume file: {e}")))?;
+        let meta = header
+            .metadata()
+            .clone()
+            .ok_or_else(|| bad("no metadata".into()))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| bad(format!("metadata `{k}` missing")))
+        };
+        let cfg: TrainConfig = serde_json::from_str(get("config")?)
+            .map_err(|e| bad(format!("metadata `config`: {e}")))?;
+        let progress: Progress = serde_json::from_str(get("progress")?)
+            .map_err(|e| bad(format!("metadata `progress`: {e}")))?;
+        let st = safetensors::SafeTensors::deserialize(bytes)
+            .map_err(|e| bad(format!("tensors: {e}")))?;
+        let tensor = |k: &str| st.tensor(k).map_err(|e| bad(format!("tensor `{k}`: {e}")));
+        let policy = Policy::from_checkpoint(&Checkpoint::from_bytes(
+            tensor("policy")?.data(),
+            &format!("{name}: policy"),
+        )?)?;
+        let mut t = Trainer::new(cfg, reference, Some(policy))?;
+        let f32s = |b: &[u8]| -> Vec<f32> {
+            b.chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect()
+        };
+        for k in 0..t.adam.names.len() {
+            let name = t.adam.names[k].clone();
+            let shape = t.adam.params[k].size();
+            for which in ["m", "v"] {
+                let data = f32s(tensor(&format!("adam.{which}.{name}"))?.data());
+                let restored = Tensor::from_slice(&data).view(shape.as_slice());
+                if which == "m" {
+                    t.adam.m[k] = restored;
+                } else {
+                    t.adam.v[k] = restored;
+                }
+            }
+        }
+        t.adam.step = progress.adam_step;
+        let phys = tensor("env.physics")?;
+        let width = phys.shape().get(1).copied().unwrap_or(0);
+        let values: Vec<f64> = phys
+            .data()
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+            .collect();
+        let physics: Vec<Vec<f64>> = values.chunks(width.max(1)).map(<[f64]>::to_vec).collect();
+        let obs_t = tensor("env.obs")?;
+        let dim = obs_t.shape().get(1).copied().unwrap_or(0);
+        let obs: Vec<Vec<f32>> = f32s(obs_t.data())
+            .chunks(dim.max(1))
+            .map(<[f32]>::to_vec)
+            .collect();
+        t.env
+            .restore_state(&physics, &progress.episodes, &obs)
+            .map_err(|source| TrainError::Env {
+                iteration: progress.iteration,
+                source,
+            })?;
+        t.progress = Progress {
+            episodes: Vec::new(),
+            ..progress
+        };
+        Ok(t)
+    }
+}
+
+/// Write bytes atomically.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let mut f = std::fs::File::create(&tmp).map_err(|e| file_err(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| file_err(&tmp, e))?;
+    f.sync_all().map_err(|e| file_err(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| file_err(path, e))
+}
+
+/// A run folder.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    /// Its path.
+    pub path: PathBuf,
+}
+
+impl RunDir {
+    /// `config.json`.
+    pub fn config(&self) -> PathBuf {
+        self.path.join("config.json")
+    }
+    /// `resume.safetensors`.
+    pub fn resume(&self) -> PathBuf {
+        self.path.join("resume.safetensors")
+    }
+    /// `metrics.csv`.
+    pub fn metrics(&self) -> PathBuf {
+        self.path.join("metrics.csv")
+    }
+    /// `curves.png`.
+    pub fn curves(&self) -> PathBuf {
+        self.path.join("curves.png")
+    }
+    /// The checkpoint of an iteration.
+    pub fn checkpoint(&self, iteration: usize) -> PathBuf {
+        self.path
+            .join("checkpoints")
+            .join(format!("iter_{iteration:06}.safetensors"))
+    }
+    /// The newest checkpoint, if any.
+    pub fn latest_checkpoint(&self) -> Option<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(self.path.join("checkpoints"))
+            .ok()?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "safetensors"))
+            .collect();
+        v.sort();
+        v.pop()
+    }
+}
+
+/// Write the metrics CSV and the curves PNG.
+pub fn write_metrics(run: &RunDir, metrics: &[Metrics]) -> Result<()> {
+    let mut s = String::from(METRICS_HEADER);
+    s.push('\n');
+    for m in metrics {
+        s.push_str(&m.csv_row());
+        s.push('\n');
+    }
+    write_atomic(&run.metrics(), s.as_bytes())?;
+    let series = |name: &str, f: &dyn Fn(&Metrics) -> f64, color: usize| plot::Series {
+        name: name.into(),
+        points: metrics.iter().map(|m| (m.iteration as f64, f(m))).collect(),
+        color: plot::PALETTE[color % plot::PALETTE.len()],
+    };
+    let chart = |title: &str, y: &str, s: Vec<plot::Series>| plot::Chart {
+        title: title.into(),
+        x_label: "iteration".into(),
+        y_label: y.into(),
+        series: s,
+    };
+    let charts = vec![
+        chart(
+            "Mean tracking reward per step",
+            "reward",
+            vec![series("reward", &|m| m.mean_reward, 0)],
+        ),
+        chart(
+            "Tracking terms exp(-k e)",
+            "term",
+            (0..4)
+                .map(|k| series(TERMS[k], &move |m: &Metrics| m.terms[k], k))
+                .collect(),
+        ),
+        chart(
+            "Episodes",
+            "steps",
+            vec![series("length", &|m| m.episode_length, 2)],
+        ),
+        chart(
+            "Fall rate",
+            "fraction",
+            vec![series("fall rate", &|m| m.fall_rate, 3)],
+        ),
+        chart(
+            "PPO",
+            "value",
+            vec![
+                series("approx KL x100", &|m| 100.0 * m.approx_kl, 4),
+                series("clip fraction", &|m| m.clip_fraction, 5),
+                series("entropy / 100", &|m| m.entropy / 100.0, 6),
+            ],
+        ),
+        chart(
+            "Throughput",
+            "env steps / s",
+            vec![series("collection", &|m| m.env_steps_per_s, 7)],
+        ),
+    ];
+    plot::line_charts(&run.curves(), &charts, 2).map_err(|e| file_err(&run.curves(), e))
+}
+
+/// Save everything of a trainer into its run folder: resume state, a policy checkpoint,
+/// metrics and curves.
+pub fn save(run: &RunDir, t: &Trainer) -> Result<()> {
+    let ck_dir = run.path.join("checkpoints");
+    std::fs::create_dir_all(&ck_dir).map_err(|e| file_err(&ck_dir, e))?;
+    let mut ck = t.policy.to_checkpoint()?;
+    ck.extra = BTreeMap::from([
+        ("stage".into(), format!("{:?}", t.cfg.stage)),
+        ("iteration".into(), t.iteration().to_string()),
+        ("seed".into(), t.cfg.seed.to_string()),
+        ("reference".into(), t.cfg.reference.display().to_string()),
+    ]);
+    let path = run.checkpoint(t.iteration());
+    write_atomic(&path, &ck.to_bytes()?)?;
+    write_atomic(&run.resume(), &t.resume_bytes()?)?;
+    write_metrics(run, t.metrics())
+}
+
+/// Load a run's reference.
+pub fn load_reference(cfg: &TrainConfig) -> Result<Reference> {
+    let p = &cfg.reference;
+    if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
+        motion::csv::read(p, 30.0, motion::ContactRule::default())
+    } else {
+        Reference::load(p)
+    }
+    .map_err(|e| TrainError::Invalid(e.to_string()))
+}
+
+/// Start a stage in `run` (or resume it when `run` holds a resume file), and run it to its
+/// configured iterations; `on_iteration` sees each iteration's metrics.
+pub fn run_stage(
+    run: &RunDir,
+    cfg: TrainConfig,
+    init: Option<Policy>,
+    mut on_iteration: impl FnMut(&Metrics, &TrainConfig),
+) -> Result<Trainer> {
+    std::fs::create_dir_all(&run.path).map_err(|e| file_err(&run.path, e))?;
+    let mut trainer = if run.resume().is_file() {
+        let bytes = std::fs::read(run.resume()).map_err(|e| file_err(&run.resume(), e))?;
+        let saved: TrainConfig = {
+            let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+                .map_err(|e| file_err(&run.resume(), e))?;
+            let meta = header.metadata().clone().unwrap_or_default();
+            serde_json::from_str(meta.get("config").map_or("", String::as_str))
+                .map_err(|e| file_err(&run.resume(), e))?
+        };
+        let reference = load_reference(&saved)?;
+        let mut t =
+            Trainer::from_resume_bytes(&bytes, &run.resume().display().to_string(), reference)?;
+        // A resumed run may be extended.
+        t.cfg.iterations = cfg.iterations.max(t.cfg.iterations);
+        t
+    } else {
+        let reference = load_reference(&cfg)?;
+        let json =
+            serde_json::to_string_pretty(&cfg).map_err(|e| TrainError::Invalid(e.to_string()))?;
+        write_atomic(&run.config(), json.as_bytes())?;
+        Trainer::new(cfg, reference, init)?
+    };
+    while trainer.iteration() < trainer.cfg.iterations {
+        trainer.iterate()?;
+        if let Some(m) = trainer.metrics().last() {
+            on_iteration(m, &trainer.cfg);
+        }
+        let it = trainer.iteration();
+        if it % trainer.cfg.checkpoint_every.max(1) == 0 || it == trainer.cfg.iterations {
+            save(run, &trainer)?;
+        }
+    }
+    Ok(trainer)
+}
+
+/// Flatten the policy's parameters (tests compare iterates bit for bit).
+pub fn parameter_bits(policy: &Policy) -> Result<Vec<u32>> {
+    let c = policy.to_checkpoint()?;
+    Ok(c.params
+        .values()
+        .flat_map(|p| p.data.iter().map(|x| x.to_bits()))
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup(name: &str) -> (RunDir, TrainConfig) {
+        let dir = std::env::temp_dir().join(format!("tracc-train-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let reference = dir.join("crouch.ref");
+        motion::synthetic::crouch(1.0, 0.1, 30.0)
+            .unwrap()
+            .save(&reference)
+            .unwrap();
+        let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, &reference);
+        cfg.threads = 2;
+        cfg.torch_threads = 1;
+        cfg.checkpoint_every = 1;
+        (
+            RunDir {
+                path: dir.join("run"),
+            },
+            cfg,
+        )
+    }
+
+    #[test]
+    fn same_seed_same_iterates_and_a_resumed_run_continues_exactly() {
+        let (run, cfg) = setup("resume");
+        // Uninterrupted: 3 iterations.
+        let reference = load_reference(&cfg).unwrap();
+        let mut a = Trainer::new(cfg.clone(), reference.clone(), None).unwrap();
+        for _ in 0..3 {
+            a.iterate().unwrap();
+        }
+        // Same seed, again (physics on 1 thread this time): bit-identical.
+        let mut one_thread = cfg.clone();
+        one_thread.threads = 1;
+        let mut b = Trainer::new(one_thread, reference, None).unwrap();
+        for _ in 0..3 {
+            b.iterate().unwrap();
+        }
+        assert_eq!(
+            parameter_bits(&a.policy).unwrap(),
+            parameter_bits(&b.policy).unwrap()
+        );
+        assert_eq!(
+            a.metrics()[2].mean_reward.to_bits(),
+            b.metrics()[2].mean_reward.to_bits()
+        );
+        // Killed after iteration 2 (its checkpoint written), then resumed to 3.
+        let mut two = cfg.clone();
+        two.iterations = 2;
+        run_stage(&run, two, None, |_, _| {}).unwrap();
+        assert!(run.checkpoint(2).is_file() && run.resume().is_file());
+        let resumed = run_stage(&run, cfg, None, |_, _| {}).unwrap();
+        assert_eq!(resumed.iteration(), 3);
+        assert_eq!(
+            parameter_bits(&resumed.policy).unwrap(),
+            parameter_bits(&a.policy).unwrap(),
+            "the resumed run's next iterate differs from the uninterrupted run's"
+        );
+        let csv = std::fs::read_to_string(run.metrics()).unwrap();
+        assert_eq!(csv.lines().count(), 4, "{csv}");
+        assert!(run.curves().is_file());
+        let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
+    }
+
+    #[test]
+    fn non_finite_rewards_or_observations_stop_training_by_name() {
+        let (run, mut cfg) = setup("nan");
+        cfg.tracking.sensitivities[1] = f64::NAN;
+        let e = run_stage(&run, cfg.clone(), None, |_, _| {})
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("iteration 1") && e.contains("reward term `velocity`"),
+            "{e}"
+        );
+        assert!(!run.resume().exists(), "nothing written after a NaN");
+        // A NaN joint velocity in one world is caught when observed.
+        cfg.tracking.sensitivities[1] = 0.1;
+        let reference = load_reference(&cfg).unwrap();
+        let mut t = Trainer::new(cfg, reference, None).unwrap();
+        t.env_mut().world_mut(1).unwrap().data_mut().qvel_mut()[8] = f64::NAN;
+        let e = t.env_mut().reobserve().unwrap_err().to_string();
+        assert!(e.contains("dq_rad_s") && e.contains("env 1"), "{e}");
+        let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
+    }
+}
