@@ -124,6 +124,9 @@ pub struct EpisodeState {
     pub rng_word_pos: u128,
 }
 
+/// A saved environment: per env the physics state, the episode state and the observation.
+pub type SavedEnv = (Vec<Vec<f64>>, Vec<EpisodeState>, Vec<Vec<f32>>);
+
 /// A finished episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Episode {
@@ -152,6 +155,7 @@ struct Slot {
     terminated: bool,
     truncated: bool,
     finished: Option<Episode>,
+    physics_s: f64,
 }
 
 /// The batched tracking environment.
@@ -192,6 +196,8 @@ pub struct StepOut {
     pub terms: Vec<[f64; 4]>,
     /// Episodes that ended in this step.
     pub episodes: Vec<Episode>,
+    /// Time spent in `mj_step` with the motor PD, summed over the worlds (thread-seconds).
+    pub physics_thread_s: f64,
 }
 
 fn robot_targets(s: &RobotState) -> ReferenceTargets {
@@ -325,6 +331,7 @@ impl TrackingEnv {
                     terminated: false,
                     truncated: false,
                     finished: None,
+                    physics_s: 0.0,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -423,8 +430,10 @@ impl TrackingEnv {
             errors: Vec::with_capacity(n),
             terms: Vec::with_capacity(n),
             episodes: Vec::new(),
+            physics_thread_s: 0.0,
         };
         for (i, s) in self.slots.iter_mut().enumerate() {
+            out.physics_thread_s += s.physics_s;
             out.rewards.push(s.reward);
             out.terminated.push(s.terminated);
             out.truncated.push(s.truncated);
@@ -442,7 +451,7 @@ impl TrackingEnv {
 
     /// Everything needed to continue exactly from here: per env the physics state and the
     /// episode state.
-    pub fn save_state(&self) -> Result<(Vec<Vec<f64>>, Vec<EpisodeState>, Vec<Vec<f32>>)> {
+    pub fn save_state(&self) -> Result<SavedEnv> {
         let physics = self
             .batch
             .worlds()
@@ -646,7 +655,9 @@ fn step_one(
         env: i,
     })?;
     w.set_command(&g1_model::motor::hold(&q_target));
+    let tick = std::time::Instant::now();
     w.step(g1_model::DECIMATION)?;
+    slot.physics_s = tick.elapsed().as_secs_f64();
     slot.ep.steps += 1;
     slot.ep.prev_action.copy_from_slice(&slot.action);
     let s = w.state();
@@ -664,8 +675,8 @@ fn step_one(
     slot.terms = terms;
     slot.reward = reward as f32;
     slot.ep.ret += reward;
-    for m in 0..4 {
-        slot.ep.term_sums[m] += terms[m];
+    for (sum, term) in slot.ep.term_sums.iter_mut().zip(terms) {
+        *sum += term;
     }
     let root_err = (0..3)
         .map(|k| (s.pelvis_in_world_m[k] - r.pelvis_in_world_m[k]).powi(2))

@@ -1,7 +1,7 @@
 //! # trainer (library)
 //!
 //! The learning side of tracc: the policy network in `tch` ([`policy`]), the batched tracking
-//! environment ([`env`]), PPO ([`ppo`]) and the training stages ([`train`]); the `trainer`
+//! environment ([`env`](mod@env)), PPO ([`ppo`]) and the training stages ([`train`]); the `trainer`
 //! binary wraps this library.
 
 pub mod env;

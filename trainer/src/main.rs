@@ -7,10 +7,13 @@
 //! - `trainer retarget INPUT --task T -o REF --report report.json`: human motion → G1 reference
 //!   placed in the task scene, with a quality report and pictures.
 //! - `trainer bench-retarget`: retargeting speed on one core, beside `mink` (Python).
+//! - `trainer track`, `trainer finetune-start`, `trainer eval`: the tracker's training stages
+//!   and its evaluation; `trainer bench-train`: training throughput.
 
 mod bench;
 mod bench_retarget;
 mod retarget;
+mod stages;
 
 use std::path::PathBuf;
 
@@ -60,6 +63,14 @@ enum Cmd {
     Retarget(retarget::Args),
     /// Benchmark retargeting speed on one core, with `mink` (GMR's IK) as the Python peer.
     BenchRetarget(bench_retarget::Args),
+    /// Train the prefix tracker (PPO, reference-state init) on a reference motion.
+    Track(stages::TrackArgs),
+    /// Continue a tracker with resets at the first reference frame only.
+    FinetuneStart(stages::FinetuneArgs),
+    /// Roll a checkpoint out deterministically from the first frame and report tracking.
+    Eval(stages::EvalArgs),
+    /// Benchmark training throughput (1 and 2 threads) and where an iteration's time goes.
+    BenchTrain(stages::BenchArgs),
     /// Write a freshly initialised policy checkpoint (the method's network) for a task.
     Init {
         /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
@@ -91,6 +102,10 @@ fn main() -> Result<()> {
         Cmd::BenchSim(args) => bench::run(&args),
         Cmd::Retarget(args) => retarget::run(&args).map(|_| ()),
         Cmd::BenchRetarget(args) => bench_retarget::run(&args),
+        Cmd::Track(args) => stages::track(&args),
+        Cmd::FinetuneStart(args) => stages::finetune(&args),
+        Cmd::Eval(args) => stages::eval(&args),
+        Cmd::BenchTrain(args) => stages::bench(&args),
         Cmd::Init {
             task,
             output,

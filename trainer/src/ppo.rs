@@ -114,8 +114,8 @@ pub fn gae(
     let steps = len / n_envs;
     let mut advantages = vec![0.0f32; len];
     let mut returns = vec![0.0f32; len];
-    for i in 0..n_envs {
-        let mut next_value = f64::from(last_values[i]);
+    for (i, &last) in last_values.iter().enumerate() {
+        let mut next_value = f64::from(last);
         let mut next_adv = 0.0f64;
         for t in (0..steps).rev() {
             let k = t * n_envs + i;
@@ -210,7 +210,8 @@ pub struct PpoConfig {
     pub learning_rate: f64,
     /// Learning-rate schedule ([`LrSchedule::Fixed`]).
     pub schedule: LrSchedule,
-    /// Normalise the advantages of each minibatch with [`normalize`] before the loss (true).
+    /// Normalise the advantages with [`normalize`] before the loss, over the whole rollout as
+    /// rsl_rl does by default (true).
     pub normalize_advantages: bool,
     /// Discount γ (0.99).
     pub gamma: f64,
@@ -566,7 +567,7 @@ pub fn clip_grad_norm(params: &[Tensor], max_norm: f64) -> Result<f64> {
         if norm > max_norm {
             let coef = max_norm / (norm + 1e-6);
             for mut g in grads {
-                g.f_mul_scalar_(coef)?;
+                let _ = g.f_mul_scalar_(coef)?;
             }
         }
         Ok(norm)

@@ -30,7 +30,7 @@ use tch::Tensor;
 
 use crate::env::{EpisodeState, ResetMode, TERMS, TrackingConfig, TrackingEnv};
 use crate::policy::Policy;
-use crate::ppo::{self, LrSchedule, PpoConfig};
+use crate::ppo::{self, PpoConfig};
 
 /// Errors of a training stage: each names what failed and where.
 #[derive(Debug, thiserror::Error)]
@@ -99,7 +99,8 @@ pub enum Stage {
 pub enum Preset {
     /// For tests: a handful of worlds, a tiny network, a few iterations.
     Tiny,
-    /// Learns on 2 cores in minutes: 64 worlds, a small transformer.
+    /// Learns on 2 cores in under half an hour: 64 worlds, a small transformer, 700 (+ 250)
+    /// iterations.
     Small,
     /// The method's budget: 4,096 worlds, the paper network, 1,500 (+ 800) iterations.
     Paper,
@@ -138,6 +139,15 @@ pub struct TrainConfig {
     pub tracking: TrackingConfig,
     /// For `finetune-start`: the run it continues.
     pub from_run: Option<PathBuf>,
+    /// PPO optimises `reward_scale × r` (by default the control period, so returns are in
+    /// reward·seconds and the clipped value loss works at the scale it was designed for); the
+    /// metrics report the unscaled tracking reward.
+    #[serde(default = "default_reward_scale")]
+    pub reward_scale: f64,
+}
+
+fn default_reward_scale() -> f64 {
+    g1_model::CONTROL_DT_S
 }
 
 /// The small network: 32-d tokens, 2 layers, 2 heads, a [256, 128] head.
@@ -188,17 +198,15 @@ impl TrainConfig {
             Preset::Small => (
                 64,
                 match stage {
-                    Stage::Track => 300,
-                    Stage::FinetuneStart => 100,
+                    Stage::Track => 700,
+                    Stage::FinetuneStart => 250,
                 },
                 small_policy(task),
+                // 64 worlds give noisier gradients than the method's 4,096: a larger step
+                // (KL ≈ 0.03 per iteration) and no entropy bonus learn faster at this scale.
                 PpoConfig {
-                    learning_rate: 3e-4,
-                    schedule: LrSchedule::AdaptiveKl {
-                        target_kl: 0.01,
-                        min_lr: 1e-5,
-                        max_lr: 1e-3,
-                    },
+                    learning_rate: 1e-4,
+                    entropy_coef: 0.0,
                     ..PpoConfig::default()
                 },
                 32,
@@ -224,7 +232,7 @@ impl TrainConfig {
             torch_threads: cores,
             rollout_steps,
             iterations,
-            checkpoint_every: 10,
+            checkpoint_every: if preset == Preset::Tiny { 1 } else { 10 },
             seed: 0,
             ppo,
             policy,
@@ -236,6 +244,7 @@ impl TrainConfig {
                 ..TrackingConfig::default()
             },
             from_run: None,
+            reward_scale: default_reward_scale(),
         }
     }
 
@@ -341,6 +350,8 @@ pub struct Metrics {
     pub collect_s: f64,
     /// Of that, in `env.step` (physics with its per-world glue), s.
     pub env_s: f64,
+    /// Of that, thread-seconds inside `mj_step` (summed over worlds; ÷ threads ≈ wall).
+    pub physics_thread_s: f64,
     /// Of that, in the network (forward passes), s.
     pub network_s: f64,
     /// PPO update time, s.
@@ -348,7 +359,7 @@ pub struct Metrics {
 }
 
 /// CSV header of [`Metrics`].
-pub const METRICS_HEADER: &str = "iteration,env_steps,mean_reward,episode_return,episode_length,fall_rate,pose,velocity,end_effector,root,policy_loss,value_loss,entropy,approx_kl,clip_fraction,learning_rate,grad_norm,env_steps_per_s,collect_s,env_s,network_s,update_s";
+pub const METRICS_HEADER: &str = "iteration,env_steps,mean_reward,episode_return,episode_length,fall_rate,pose,velocity,end_effector,root,policy_loss,value_loss,entropy,approx_kl,clip_fraction,learning_rate,grad_norm,env_steps_per_s,collect_s,env_s,physics_thread_s,network_s,update_s";
 
 impl Metrics {
     fn csv_row(&self) -> String {
@@ -371,6 +382,7 @@ impl Metrics {
             self.env_steps_per_s,
             self.collect_s,
             self.env_s,
+            self.physics_thread_s,
             self.network_s,
             self.update_s,
         ];
@@ -522,7 +534,8 @@ impl Trainer {
         let mut done_buf = vec![false; t_len * n];
         let mut obs = Vec::with_capacity(n * d);
         let mut noise = vec![0f32; n * a];
-        let (mut env_s, mut net_s) = (0.0, 0.0);
+        let (mut env_s, mut net_s, mut physics_thread_s) = (0.0, 0.0, 0.0);
+        let mut raw_reward_sum = 0.0f64;
         let mut episodes = Vec::new();
         let mut term_sum = [0.0; 4];
         let collect = Instant::now();
@@ -548,9 +561,12 @@ impl Trainer {
             let tick = Instant::now();
             let out = self.env.step(&actions_v).map_err(env_err)?;
             env_s += tick.elapsed().as_secs_f64();
+            physics_thread_s += out.physics_thread_s;
             // Time-outs bootstrap from the value of the state they stopped in.
             let truncated: Vec<usize> = (0..n).filter(|&i| out.truncated[i]).collect();
-            let mut rewards = out.rewards.clone();
+            raw_reward_sum += out.rewards.iter().map(|&r| f64::from(r)).sum::<f64>();
+            let scale = self.cfg.reward_scale as f32;
+            let mut rewards: Vec<f32> = out.rewards.iter().map(|&r| r * scale).collect();
             if !truncated.is_empty() {
                 let tick = Instant::now();
                 let rows: Vec<f32> = truncated
@@ -570,8 +586,8 @@ impl Trainer {
             rew_buf[t * n..(t + 1) * n].copy_from_slice(&rewards);
             for i in 0..n {
                 done_buf[t * n + i] = out.terminated[i] || out.truncated[i];
-                for m in 0..4 {
-                    term_sum[m] += out.terms[i][m];
+                for (sum, term) in term_sum.iter_mut().zip(out.terms[i]) {
+                    *sum += term;
                 }
             }
             episodes.extend(out.episodes);
@@ -686,7 +702,7 @@ impl Trainer {
         let m = Metrics {
             iteration: it,
             env_steps: self.progress.env_steps,
-            mean_reward: f64::from(rew_buf.iter().sum::<f32>()) / total as f64,
+            mean_reward: raw_reward_sum / total as f64,
             episode_return: episodes.iter().map(|e| e.ret).sum::<f64>() / ne,
             episode_length: episodes.iter().map(|e| e.steps as f64).sum::<f64>() / ne,
             fall_rate: episodes.iter().filter(|e| e.terminated).count() as f64 / ne,
@@ -701,6 +717,7 @@ impl Trainer {
             env_steps_per_s: steps as f64 / collect_s.max(1e-9),
             collect_s,
             env_s,
+            physics_thread_s,
             network_s: net_s,
             update_s,
         };
@@ -1131,6 +1148,17 @@ mod tests {
         t.env_mut().world_mut(1).unwrap().data_mut().qvel_mut()[8] = f64::NAN;
         let e = t.env_mut().reobserve().unwrap_err().to_string();
         assert!(e.contains("dq_rad_s") && e.contains("env 1"), "{e}");
+        let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
+    }
+
+    #[test]
+    fn with_a_zero_learning_rate_the_update_sees_ratio_one() {
+        let (run, mut cfg) = setup("ratio");
+        cfg.ppo.learning_rate = 0.0;
+        let r = load_reference(&cfg).unwrap();
+        let mut t = Trainer::new(cfg, r, None).unwrap();
+        let m = t.iterate().unwrap().clone();
+        assert!(m.approx_kl.abs() < 1e-6 && m.clip_fraction == 0.0, "{m:?}");
         let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
     }
 }

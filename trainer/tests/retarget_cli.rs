@@ -1,47 +1,15 @@
 //! End-to-end tests of `trainer retarget`: real inputs in, a placed reference, a JSON report
 //! and pictures out; the CSV round trip; bad inputs refused by name without touching outputs.
 
+mod common;
+use common::{json, ok, s, trainer};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use motion::Reference;
 
-fn trainer(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_trainer"))
-        .args(args)
-        .env_remove("LD_LIBRARY_PATH")
-        .output()
-        .expect("run trainer")
-}
-
-fn ok(out: &Output) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "trainer failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tracc-retarget-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("create a temporary folder");
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temporary paths are UTF-8")
-}
-
 fn is_png(p: &Path) -> bool {
     std::fs::read(p).is_ok_and(|b| b.len() > 1000 && b.starts_with(b"\x89PNG\r\n\x1a\n"))
-}
-
-fn json(p: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(p).expect("read the report");
-    serde_json::from_str(&text).expect("the report is JSON")
 }
 
 #[test]
@@ -50,7 +18,7 @@ fn the_bvh_fixture_becomes_a_placed_reference_with_report_and_pictures_and_its_c
         eprintln!("note: the bvh_anim fixture is not in the cargo registry; skipped");
         return;
     };
-    let d = tmp("bvh");
+    let d = common::tmp("retarget", "bvh");
     let (reference, report) = (d.join("mocap.ref"), d.join("mocap.json"));
     let out = ok(&trainer(&[
         "retarget",
@@ -129,7 +97,7 @@ fn the_real_gvhmr_clip_is_retargeted_and_placed_on_the_kick_pad() {
         eprintln!("note: {} is absent; skipped", pt.display());
         return;
     }
-    let d = tmp("pt");
+    let d = common::tmp("retarget", "pt");
     let (reference, report) = (d.join("tennis.ref"), d.join("tennis.json"));
     let task = d.join("task.json");
     std::fs::write(
@@ -168,7 +136,7 @@ fn the_real_gvhmr_clip_is_retargeted_and_placed_on_the_kick_pad() {
 
 #[test]
 fn bad_inputs_are_refused_by_name_and_leave_existing_outputs_alone() {
-    let d = tmp("bad");
+    let d = common::tmp("retarget", "bad");
     let out_ref = d.join("keep.ref");
     std::fs::write(&out_ref, b"previous result").unwrap();
     let cut = d.join("cut.pt");

@@ -7,7 +7,8 @@
 //! - `demo`: setup, then the main job on its embedded default (`trainer demo`).
 //! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
 //! - `bench`: setup plus the Python peers (`mujoco==4.0.1`, `mink`, `daqp` in a venv under
-//!   `.deps/`), then `trainer bench-sim`, `trainer bench-retarget`, the policy inference
+//!   `.deps/`), then `trainer bench-sim`, `trainer bench-retarget`, `trainer bench-train`
+//!   (training throughput at 1 and 2 threads and where an iteration's time goes), the policy inference
 //!   benchmark (`cargo bench --bench policy`) and `runtime bench` (tick compute, shared-memory
 //!   round trip, 60 s of 30 Hz loop jitter).
 
@@ -152,21 +153,15 @@ fn main() -> Result<()> {
             setup(&root)?;
             let python = peer_python(&root)?;
             let python = python.to_string_lossy().into_owned();
-            for (bench, extra) in [("bench-sim", rest), ("bench-retarget", &[][..])] {
-                cargo(
-                    &root,
-                    &[
-                        "run",
-                        "--release",
-                        "--package",
-                        "trainer",
-                        "--",
-                        bench,
-                        "--python",
-                        &python,
-                    ],
-                    extra,
-                )?;
+            let with_peer = ["--python", python.as_str()];
+            for (bench, args, extra) in [
+                ("bench-sim", &with_peer[..], rest),
+                ("bench-retarget", &with_peer[..], &[][..]),
+                ("bench-train", &[][..], &[][..]),
+            ] {
+                let mut cmd = vec!["run", "--release", "--package", "trainer", "--", bench];
+                cmd.extend_from_slice(args);
+                cargo(&root, &cmd, extra)?;
             }
             cargo(
                 &root,
