@@ -236,16 +236,7 @@ pub fn lowest_foot_z(f: &KeypointFrame) -> f64 {
 /// Subtract a robust ground height (5th percentile of the lowest foot keypoint over the clip)
 /// so the feet stand on z = 0; returns the offset removed, m.
 pub fn reground(frames: &mut [KeypointFrame]) -> Option<f64> {
-    let mut lows: Vec<f64> = frames
-        .iter()
-        .map(lowest_foot_z)
-        .filter(|z| z.is_finite())
-        .collect();
-    if lows.is_empty() {
-        return None;
-    }
-    lows.sort_by(f64::total_cmp);
-    let g = lows[(lows.len() - 1) * 5 / 100];
+    let g = smpl::floor_percentile(frames.iter().map(lowest_foot_z))?;
     for f in frames.iter_mut() {
         for p in f.iter_mut() {
             p[2] -= g;

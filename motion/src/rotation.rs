@@ -127,18 +127,6 @@ pub fn frame_from_left_up(left: [f64; 3], up: [f64; 3]) -> Option<[f64; 4]> {
     Some(quat_from_matrix(&m))
 }
 
-/// The frame (wxyz) whose +x axis is `forward` made horizontal-free: +x along `forward`, +z
-/// world-up made orthogonal to it, +y = z × x. A foot's frame from its heel-to-toe direction.
-pub fn frame_from_forward(forward: [f64; 3]) -> Option<[f64; 4]> {
-    let x = unit(forward)?;
-    let up = [0.0, 0.0, 1.0];
-    let d = x[2];
-    let z = unit(sub(up, x.map(|c| c * d)))?;
-    let y = cross(z, x);
-    let m = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
-    Some(quat_from_matrix(&m))
-}
-
 /// Rotation about world z by `yaw_rad` (wxyz).
 pub fn quat_from_yaw(yaw_rad: f64) -> [f64; 4] {
     [(0.5 * yaw_rad).cos(), 0.0, 0.0, (0.5 * yaw_rad).sin()]
@@ -203,12 +191,12 @@ mod tests {
     }
 
     #[test]
-    fn yaw_and_forward_frames() {
-        let q = frame_from_forward([0.0, 2.0, 0.0]).unwrap();
+    fn yaw_and_degenerate_frames() {
+        let q = frame_from_left_up([-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]).unwrap();
         assert!((yaw_of(q) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         let q = quat_from_yaw(-0.7);
         assert!((yaw_of(q) + 0.7).abs() < 1e-12);
-        assert!(frame_from_forward([0.0, 0.0, 1.0]).is_none());
+        assert!(frame_from_left_up([0.0, 0.0, 1.0], [0.0, 0.0, 2.0]).is_none());
         assert!(frame_from_left_up([0.0; 3], [0.0, 0.0, 1.0]).is_none());
     }
 }

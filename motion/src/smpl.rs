@@ -146,16 +146,18 @@ pub fn y_up_to_z_up(p: [f64; 3]) -> [f64; 3] {
 /// (5th) of the lowest foot joint (ankles and toes) over the clip, robust to the few frames
 /// where a reconstruction sinks a foot through the floor.
 pub fn ground_offset(frames_z_up: &[[[f64; 3]; NUM_JOINTS]]) -> Option<f64> {
-    let mut lows: Vec<f64> = frames_z_up
-        .iter()
-        .map(|f| {
-            [7, 8, 10, 11]
-                .iter()
-                .map(|&j| f[j][2])
-                .fold(f64::INFINITY, f64::min)
-        })
-        .filter(|z| z.is_finite())
-        .collect();
+    floor_percentile(frames_z_up.iter().map(|f| {
+        [7, 8, 10, 11]
+            .iter()
+            .map(|&j| f[j][2])
+            .fold(f64::INFINITY, f64::min)
+    }))
+}
+
+/// The 5th percentile of per-frame lowest-foot heights (non-finite ones skipped): the floor
+/// height both groundings use.
+pub(crate) fn floor_percentile(lowest_foot_z: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut lows: Vec<f64> = lowest_foot_z.filter(|z| z.is_finite()).collect();
     if lows.is_empty() {
         return None;
     }
