@@ -112,6 +112,23 @@ impl RobotState {
         Ok(())
     }
 
+    /// The proprioceptive block of the observation contract for this state (pelvis velocity
+    /// turned into the pelvis frame, as the robot's estimator reports it).
+    pub fn proprio(&self, prev_action: [f32; NUM_JOINTS]) -> g1_model::contract::Proprio {
+        g1_model::contract::Proprio {
+            root_pos_in_world_m: self.pelvis_in_world_m,
+            root_quat_wxyz: self.pelvis_quat_wxyz,
+            root_lin_vel_in_body_m_s: g1_model::contract::rotate_inverse(
+                &self.pelvis_quat_wxyz,
+                &self.pelvis_lin_vel_in_world_m_s,
+            ),
+            root_ang_vel_in_body_rad_s: self.pelvis_ang_vel_in_body_rad_s,
+            q_rad: self.q_rad,
+            dq_rad_s: self.dq_rad_s,
+            prev_action,
+        }
+    }
+
     /// Uprightness of the pelvis: the world-z component of its body z axis (1 = upright).
     pub fn uprightness(&self) -> f64 {
         let [_, x, y, _] = self.pelvis_quat_wxyz;

@@ -376,6 +376,23 @@ impl Reference {
     }
 }
 
+/// A file of `../shared/motion` for tests, or `None` (with a note) when it is absent.
+#[cfg(test)]
+pub(crate) fn shared_motion(file: &str) -> Option<std::path::PathBuf> {
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/motion")
+        .join(file);
+    if p.is_file() {
+        Some(p)
+    } else {
+        eprintln!(
+            "note: {} is absent; the real-clip test is skipped",
+            p.display()
+        );
+        None
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

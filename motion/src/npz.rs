@@ -176,24 +176,9 @@ mod tests {
     use super::*;
     use crate::smpl;
 
-    fn shared(file: &str) -> Option<std::path::PathBuf> {
-        let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/motion")
-            .join(file);
-        if p.is_file() {
-            Some(p)
-        } else {
-            eprintln!(
-                "note: {} is absent; the real-clip test is skipped",
-                p.display()
-            );
-            None
-        }
-    }
-
     #[test]
     fn reads_the_real_gvhmr_clip_and_its_column_major_translation() {
-        let Some(path) = shared("tennis_hmr4d_results.npz") else {
+        let Some(path) = crate::shared_motion("tennis_hmr4d_results.npz") else {
             return;
         };
         let m = read(&path).unwrap();
@@ -244,7 +229,7 @@ mod tests {
         std::fs::write(&junk, b"not a zip").unwrap();
         let e = read(&junk).unwrap_err().to_string();
         assert!(e.contains("junk.npz") && e.contains("archive"), "{e}");
-        if let Some(real) = shared("tennis_hmr4d_results.npz") {
+        if let Some(real) = crate::shared_motion("tennis_hmr4d_results.npz") {
             let bytes = std::fs::read(real).unwrap();
             let cut = dir.join("cut.npz");
             std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();

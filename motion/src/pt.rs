@@ -228,21 +228,6 @@ mod tests {
     use super::*;
     use crate::smpl;
 
-    fn shared(file: &str) -> Option<std::path::PathBuf> {
-        let p =
-            std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/motion/"))
-                .join(file);
-        if p.is_file() {
-            Some(p)
-        } else {
-            eprintln!(
-                "note: {} is absent; the real-clip test is skipped",
-                p.display()
-            );
-            None
-        }
-    }
-
     fn tensors(frames: usize) -> HashMap<String, F64Tensor> {
         let t = |cols: usize| F64Tensor {
             shape: vec![frames, cols],
@@ -260,7 +245,7 @@ mod tests {
 
     #[test]
     fn reads_the_real_gvhmr_clip_with_its_column_major_translation() {
-        let Some(path) = shared("tennis_hmr4d_results.pt") else {
+        let Some(path) = crate::shared_motion("tennis_hmr4d_results.pt") else {
             return;
         };
         let m = read(&path, 30.0).unwrap();
@@ -302,8 +287,8 @@ mod tests {
     #[test]
     fn the_pt_and_the_npz_of_the_same_clip_agree_up_to_the_exports_pelvis_shift() {
         let (Some(pt), Some(npz)) = (
-            shared("tennis_hmr4d_results.pt"),
-            shared("tennis_hmr4d_results.npz"),
+            crate::shared_motion("tennis_hmr4d_results.pt"),
+            crate::shared_motion("tennis_hmr4d_results.npz"),
         ) else {
             return;
         };
@@ -349,7 +334,7 @@ mod tests {
 
     #[test]
     fn with_the_neutral_smpl_skeleton_the_lowest_joint_sits_at_about_0_205_m() {
-        let Some(path) = shared("tennis_hmr4d_results.pt") else {
+        let Some(path) = crate::shared_motion("tennis_hmr4d_results.pt") else {
             return;
         };
         let m = read(&path, 30.0).unwrap();
@@ -378,7 +363,7 @@ mod tests {
         let e = read(&dir.join("absent.pt"), 30.0).unwrap_err();
         assert!(matches!(e, MotionError::Io { .. }), "{e}");
         assert!(e.to_string().contains("absent.pt"), "{e}");
-        if let Some(real) = shared("tennis_hmr4d_results.pt") {
+        if let Some(real) = crate::shared_motion("tennis_hmr4d_results.pt") {
             let bytes = std::fs::read(&real).unwrap();
             for (what, len) in [("half", bytes.len() / 2), ("tail", bytes.len() - 100)] {
                 let cut = dir.join(format!("cut-{what}.pt"));

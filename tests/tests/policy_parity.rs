@@ -1,7 +1,7 @@
 //! The exported ONNX policy under ONNX Runtime against the `tch` forward pass, on freshly
 //! initialised weights (no trained policy exists yet), and the loader's refusals.
 
-use g1_model::contract::{self, Layout, Proprio, ReferenceClock, ReferenceTargets};
+use g1_model::contract::{self, Layout, ReferenceClock, ReferenceTargets};
 use g1_model::mjcf::{RobotOptions, Scene, Task};
 use g1_model::pose::DEFAULT_STANDING;
 use g1_model::{LEFT_FOOT, LEFT_PALM, NUM_JOINTS, RIGHT_FOOT, RIGHT_PALM};
@@ -74,18 +74,7 @@ fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
         world.step(g1_model::DECIMATION).expect("step");
         let s = world.state();
         let d = world.data();
-        let p = Proprio {
-            root_pos_in_world_m: s.pelvis_in_world_m,
-            root_quat_wxyz: s.pelvis_quat_wxyz,
-            root_lin_vel_in_body_m_s: contract::rotate_inverse(
-                &s.pelvis_quat_wxyz,
-                &s.pelvis_lin_vel_in_world_m_s,
-            ),
-            root_ang_vel_in_body_rad_s: s.pelvis_ang_vel_in_body_rad_s,
-            q_rad: s.q_rad,
-            dq_rad_s: s.dq_rad_s,
-            prev_action,
-        };
+        let p = s.proprio(prev_action);
         contract::write_proprio(&p, obs).expect("proprio");
         // Task block: ball position and velocity, goal centre (heading frame), contact flag.
         let rel = |x: [f64; 3]| {

@@ -16,9 +16,7 @@
 
 use g1_model::NUM_JOINTS;
 use g1_model::contract::ACTION_DIM;
-use g1_model::contract::{
-    self, Layout, Proprio, ReferenceClock, ReferenceTargets, action_to_targets,
-};
+use g1_model::contract::{self, Layout, ReferenceClock, ReferenceTargets, action_to_targets};
 use g1_model::kinematics::{Frame, hands_feet};
 use g1_model::mjcf::{RobotOptions, Scene, Task};
 use g1_sim::task_obs::TaskObserver;
@@ -398,7 +396,7 @@ impl TrackingEnv {
                 begin_episode(w, slot, reference, cfg)?;
                 observe(w, slot, reference, cfg, layout, task_dim, false).map_err(|e| in_env(e, i))
             })
-            .map_err(|(i, e)| e.unwrap_or_else(|| EnvError::Invalid(format!("env {i}"))))
+            .map_err(batch_error)
     }
 
     /// Apply actions (row-major `[N, 29]`, normalised), advance one control period, compute
@@ -420,7 +418,7 @@ impl TrackingEnv {
             .for_each_with(&mut self.slots, |i, w, slot| {
                 step_one(i, w, slot, reference, cfg, layout, task_dim)
             })
-            .map_err(|(i, e)| e.unwrap_or_else(|| EnvError::Invalid(format!("env {i}"))))?;
+            .map_err(batch_error)?;
         let d = self.layout.obs_dim();
         let mut out = StepOut {
             rewards: Vec::with_capacity(n),
@@ -524,7 +522,7 @@ impl TrackingEnv {
             .for_each_with(&mut self.slots, |i, w, slot| {
                 observe(w, slot, reference, cfg, layout, task_dim, false).map_err(|e| in_env(e, i))
             })
-            .map_err(|(i, e)| e.unwrap_or_else(|| EnvError::Invalid(format!("env {i}"))))
+            .map_err(batch_error)
     }
 }
 
@@ -540,6 +538,11 @@ pub fn reset_state(reference: &Reference, t_s: f64) -> RobotState {
         q_rad: f.q_rad,
         dq_rad_s: f.dq_rad_s,
     }
+}
+
+/// The error of a [`BatchSim::for_each_with`] pass.
+fn batch_error((i, e): (usize, Option<EnvError>)) -> EnvError {
+    e.unwrap_or_else(|| EnvError::Invalid(format!("env {i}: world and state counts differ")))
 }
 
 /// Attribute a non-finite-value error to environment `i`.
@@ -601,18 +604,7 @@ fn observe(
     let t = episode_t(slot);
     let prev_action: [f32; ACTION_DIM] =
         core::array::from_fn(|i| slot.ep.prev_action.get(i).copied().unwrap_or(0.0));
-    let p = Proprio {
-        root_pos_in_world_m: s.pelvis_in_world_m,
-        root_quat_wxyz: s.pelvis_quat_wxyz,
-        root_lin_vel_in_body_m_s: contract::rotate_inverse(
-            &s.pelvis_quat_wxyz,
-            &s.pelvis_lin_vel_in_world_m_s,
-        ),
-        root_ang_vel_in_body_rad_s: s.pelvis_ang_vel_in_body_rad_s,
-        q_rad: s.q_rad,
-        dq_rad_s: s.dq_rad_s,
-        prev_action,
-    };
+    let p = s.proprio(prev_action);
     let clock = ReferenceClock {
         t_s: t,
         tau_s: cfg.tau_s.unwrap_or(reference.duration_s() + 1.0),
