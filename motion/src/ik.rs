@@ -150,15 +150,15 @@ pub struct Solve {
     pub cost: f64,
 }
 
-/// Weighted residual and its Jacobian rows, accumulated into the normal equations.
+/// The targets' weighted residuals and Jacobian rows, accumulated into the normal equations
+/// (the cost itself is [`total_cost`]'s).
 fn accumulate(
     frames: &[Frame; NUM_BODIES],
     pelvis_m: [f64; 3],
     targets: &[Target],
     h: &mut Mat,
     g: &mut Vector,
-) -> f64 {
-    let mut cost = 0.0;
+) {
     for t in targets {
         let f = &frames[t.body];
         let p = world_point(f, &t.point_in_body_m);
@@ -173,7 +173,7 @@ fn accumulate(
         }
         let mut row = |e: f64, w: f64, jac: &dyn Fn(usize) -> f64| {
             if w == 0.0 {
-                return 0.0;
+                return;
             }
             let mut jrow = Vector::zeros();
             for (d, v) in jrow.iter_mut().enumerate() {
@@ -181,13 +181,12 @@ fn accumulate(
             }
             *h += w * jrow * jrow.transpose();
             *g += w * e * jrow;
-            w * e * e
         };
         if let Some((target, w)) = t.position {
             let r = [p[0] - pelvis_m[0], p[1] - pelvis_m[1], p[2] - pelvis_m[2]];
             for axis in 0..3 {
                 let e = target[axis] - p[axis];
-                cost += row(e, w[axis], &|d| match d {
+                row(e, w[axis], &|d| match d {
                     0..3 => f64::from(u8::from(d == axis)),
                     3..6 => {
                         // ∂p/∂ω = ω × r: column k is e_k × r.
@@ -203,7 +202,7 @@ fn accumulate(
         }
         if let Some(w) = t.floor.filter(|_| p[2] < 0.0) {
             let r = [p[0] - pelvis_m[0], p[1] - pelvis_m[1], p[2] - pelvis_m[2]];
-            cost += row(-p[2], w, &|d| match d {
+            row(-p[2], w, &|d| match d {
                 2 => 1.0,
                 0 | 1 => 0.0,
                 3..6 => {
@@ -219,7 +218,7 @@ fn accumulate(
         if let Some((target, w)) = t.orientation {
             let e = rotation_error(target, f.quat_wxyz);
             for (axis, e_axis) in e.iter().enumerate() {
-                cost += row(*e_axis, w, &|d| match d {
+                row(*e_axis, w, &|d| match d {
                     0..3 => 0.0,
                     3..6 => f64::from(u8::from(d - 3 == axis)),
                     _ => joint_column(frames, &chain[..n], d - 6).map_or(0.0, |(a, _)| a[axis]),
@@ -227,7 +226,6 @@ fn accumulate(
             }
         }
     }
-    cost
 }
 
 /// World axis and origin of joint `j` if its body lies on `chain`.
