@@ -335,8 +335,12 @@ fn libclang_present() -> bool {
         fs::read_dir(d)
             .map(|rd| {
                 rd.flatten().any(|e| {
-                    e.file_name().to_string_lossy().starts_with("libclang")
-                        && e.file_name().to_string_lossy().contains(".so")
+                    // bindgen (clang-sys) loads libclang.so* / libclang-N.so*, never
+                    // libclang-cpp (the C++ API, which some images ship without libclang).
+                    let name = e.file_name().to_string_lossy().into_owned();
+                    name.starts_with("libclang")
+                        && !name.starts_with("libclang-cpp")
+                        && name.contains(".so")
                 })
             })
             .unwrap_or(false)
