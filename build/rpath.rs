@@ -4,7 +4,7 @@
 // - libtorch: from torch-sys (`links = "tch"`) as DEP_TCH_LIBTORCH_LIB;
 // - ONNX Runtime: ORT_LIB_LOCATION, set for every build in .cargo/config.toml.
 // A DEP_* variable is visible only to direct dependents of the crate that exports it.
-fn main() {
+pub fn main() {
     println!("cargo:rerun-if-env-changed=ORT_LIB_LOCATION");
     for var in [
         "DEP_MUJOCO_LIB_DIR",

@@ -26,6 +26,22 @@
 //! The **heading frame** is the pelvis yaw frame: world axes rotated about +Z by the pelvis
 //! heading, origin at the pelvis. The reference block is **zeroed at and after τ** (`t ≥ τ`).
 //!
+//! ## The network input (masking after normalisation)
+//! The policy normalises the raw observation, `x = clip((obs − mean) · inv_std, ±c)`, and then
+//! multiplies the reference block of `x` by the raw `ref_active` value (1 before τ, 0 from τ
+//! on; [`apply_reference_mask`]). A masked reference block therefore reaches the network as
+//! exact zeros whatever the normaliser's statistics: before this rule (layout 1) a masked row
+//! became `−mean · inv_std`, and a tracker that never saw τ drove `ref_active`'s variance to
+//! zero (inv-std 1e4, clipped at ±c). The `tch` forward pass and the ONNX graph implement this
+//! same rule; tests hold them to it.
+//!
+//! ## Task blocks (frozen in layout 2)
+//! Every task block carries the object geometry relative to the pelvis, the latched events and
+//! contact flags the task layer measures at physics rate, and the progress of the task's
+//! success hold (`hold_progress`: the success hold timer over the required hold, in [0, 1]), so
+//! the policy sees what its success depends on. They were designed once for the task layer
+//! (reward terms and success criteria of all six tasks) so that later checkpoints stay valid.
+//!
 //! ## Actions
 //! Normalised joint-position targets `a` (29, motor order):
 //! `q* = clamp(q_default + action_scale ⊙ a, joint range)` ([`action_to_targets`]).
@@ -34,7 +50,11 @@ use crate::task::Task;
 use crate::{JOINTS, NUM_JOINTS, pose};
 
 /// Version of the observation layout; bump on any change of fields, order or meaning.
-pub const LAYOUT_VERSION: u32 = 1;
+///
+/// - 1: the first layout.
+/// - 2: the task blocks frozen for the task layer (contact flags, hold progress, strike speed,
+///   log progress); the reference block is masked after normalisation at the network input.
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Size of the proprioception block.
 pub const PROPRIO_DIM: usize = 13 + 3 * NUM_JOINTS;
@@ -43,7 +63,7 @@ pub const REFERENCE_DIM: usize = 18;
 /// Number of actions.
 pub const ACTION_DIM: usize = NUM_JOINTS;
 /// Largest task block of any task.
-pub const MAX_TASK_DIM: usize = 10;
+pub const MAX_TASK_DIM: usize = 15;
 /// Largest observation of any task.
 pub const MAX_OBS_DIM: usize = PROPRIO_DIM + MAX_TASK_DIM + REFERENCE_DIM;
 
@@ -119,7 +139,8 @@ macro_rules! task_field {
 }
 
 /// Task fields of a task, in order. Positions are relative to the pelvis in the heading frame;
-/// latched flags are 0/1 and stay 1 once set within an episode.
+/// latched flags are 0/1 and stay 1 once set within an episode; contact flags are 0/1 at the
+/// latest physics step; `hold_progress` is the success hold timer over the required hold.
 pub const fn task_fields(task: Task) -> &'static [Field] {
     match task {
         Task::Flat => &[task_field!("task_none", 1)],
@@ -127,31 +148,44 @@ pub const fn task_fields(task: Task) -> &'static [Field] {
             task_field!("pad_center_in_heading_m", 3),
             task_field!("pad_half_size_m", 3),
             task_field!("strike_latched", 1),
+            task_field!("strike_speed_m_s", 1),
+            task_field!("hold_progress", 1),
         ],
         Task::Football => &[
             task_field!("ball_pos_in_heading_m", 3),
             task_field!("ball_vel_in_heading_m_s", 3),
             task_field!("goal_center_in_heading_m", 3),
+            task_field!("goal_half_size_m", 3),
             task_field!("ball_contact_latched", 1),
+            task_field!("ball_in_goal_latched", 1),
+            task_field!("hold_progress", 1),
         ],
         Task::Backflip => &[
             task_field!("landing_center_in_heading_m", 3),
             task_field!("landing_half_size_m", 2),
             task_field!("inversion_latched", 1),
+            task_field!("feet_in_landing_contact", 2),
+            task_field!("hold_progress", 1),
         ],
         Task::BoxJump => &[
             task_field!("box_top_center_in_heading_m", 3),
             task_field!("box_half_size_m", 3),
+            task_field!("feet_on_box_top", 2),
+            task_field!("hold_progress", 1),
         ],
         Task::Handstand => &[
             task_field!("patch_center_in_heading_m", 3),
             task_field!("patch_half_size_m", 2),
+            task_field!("palms_on_patch", 2),
             task_field!("bilateral_palm_contact_latched", 1),
+            task_field!("hold_progress", 1),
         ],
         Task::LogWalk => &[
             task_field!("log_start_in_heading_m", 3),
             task_field!("log_end_in_heading_m", 3),
             task_field!("log_radius_m", 1),
+            task_field!("feet_on_log", 2),
+            task_field!("log_progress_m", 1),
         ],
     }
 }
@@ -310,6 +344,9 @@ pub struct Proprio {
 pub struct ReferenceTargets {
     /// Reference pelvis origin, m.
     pub root_in_world_m: [f64; 3],
+    /// Reference pelvis orientation, **wxyz** (the tilt rule compares against it; not part of
+    /// the observation).
+    pub root_quat_wxyz: [f64; 4],
     /// Reference left hand, right hand, left foot, right foot, m.
     pub hands_feet_in_world_m: [[f64; 3]; 4],
 }
@@ -553,6 +590,120 @@ pub fn mask_reference(layout: &Layout, obs: &mut [f32]) {
     }
 }
 
+/// Offset of `ref_active` within the reference block (the mask the network input uses).
+pub const REF_ACTIVE_IN_BLOCK: usize = 0;
+
+/// The masking rule of the network input (module docs): multiply the reference block of the
+/// normalised observation by the raw `ref_active` value. `raw` and `normalised` are whole
+/// observations of `layout`. This is the rule's plain statement; the `tch` forward pass and
+/// the exported ONNX graph implement it with their own operators and are tested against it.
+pub fn apply_reference_mask(
+    layout: &Layout,
+    raw: &[f32],
+    normalised: &mut [f32],
+) -> Result<(), ContractError> {
+    let d = layout.obs_dim();
+    for (what, got) in [
+        ("raw observation", raw.len()),
+        ("normalised", normalised.len()),
+    ] {
+        if got != d {
+            return Err(ContractError::Length {
+                what,
+                expected: d,
+                got,
+            });
+        }
+    }
+    let r0 = layout.reference_offset();
+    let active = raw[r0 + REF_ACTIVE_IN_BLOCK];
+    for x in &mut normalised[r0..r0 + REFERENCE_DIM] {
+        *x *= active;
+    }
+    Ok(())
+}
+
+/// The world-z component of an orientation's body z axis (1 upright, −1 inverted).
+pub fn uprightness(q_wxyz: &[f64; 4]) -> f64 {
+    let [_, x, y, _] = *q_wxyz;
+    1.0 - 2.0 * (x * x + y * y)
+}
+
+/// The cosine of the angle between the body z axes of two orientations (1: same tilt).
+pub fn relative_uprightness(a_wxyz: &[f64; 4], b_wxyz: &[f64; 4]) -> f64 {
+    let za = rotate(a_wxyz, &[0.0, 0.0, 1.0]);
+    let zb = rotate(b_wxyz, &[0.0, 0.0, 1.0]);
+    let n = libm::sqrt(
+        (za[0] * za[0] + za[1] * za[1] + za[2] * za[2])
+            * (zb[0] * zb[0] + zb[1] * zb[1] + zb[2] * zb[2]),
+    );
+    if n > 0.0 {
+        (za[0] * zb[0] + za[1] * zb[1] + za[2] * zb[2]) / n
+    } else {
+        1.0
+    }
+}
+
+/// Which tilt test ends an episode (trainer) or damps the robot (runtime). The policy file
+/// records the rule it was trained under and the runtime applies that rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TiltRule {
+    /// Tilt against the world: a fault when the pelvis uprightness falls below the threshold,
+    /// whatever the reference does (tasks that stay upright: kick, football, box jump, log walk).
+    Absolute,
+    /// Tilt against the reference: while the reference is followed (`t < τ`), a fault when the
+    /// angle between the robot's and the reference's pelvis z axes exceeds the threshold's
+    /// angle (`cos < threshold`), so an inverted reference does not end the episode; from τ on
+    /// no tilt test (the completion may invert: backflip, handstand), falls are judged by
+    /// contact instead (the task layer's fall test).
+    FollowReference,
+}
+
+impl TiltRule {
+    /// The rule a task trains and runs under.
+    pub const fn for_task(task: Task) -> TiltRule {
+        match task {
+            Task::Backflip | Task::Handstand => TiltRule::FollowReference,
+            Task::Flat | Task::KickTarget | Task::Football | Task::BoxJump | Task::LogWalk => {
+                TiltRule::Absolute
+            }
+        }
+    }
+
+    /// Name in files (`absolute`, `follow-reference`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            TiltRule::Absolute => "absolute",
+            TiltRule::FollowReference => "follow-reference",
+        }
+    }
+
+    /// Parse a name written by [`TiltRule::name`].
+    pub fn parse(s: &str) -> Option<TiltRule> {
+        [TiltRule::Absolute, TiltRule::FollowReference]
+            .into_iter()
+            .find(|r| r.name() == s)
+    }
+
+    /// Whether the robot's pelvis orientation is a tilt fault: `reference_active` is `t < τ`,
+    /// `min_uprightness` the threshold (0.5 = 60°).
+    pub fn is_fault(
+        self,
+        robot_quat_wxyz: &[f64; 4],
+        reference_quat_wxyz: &[f64; 4],
+        reference_active: bool,
+        min_uprightness: f64,
+    ) -> bool {
+        match self {
+            TiltRule::Absolute => uprightness(robot_quat_wxyz) < min_uprightness,
+            TiltRule::FollowReference => {
+                reference_active
+                    && relative_uprightness(robot_quat_wxyz, reference_quat_wxyz) < min_uprightness
+            }
+        }
+    }
+}
+
 /// Map a normalised action to joint-position targets:
 /// `q* = clamp(q_default + action_scale ⊙ a, joint range)`.
 pub fn action_to_targets(
@@ -589,15 +740,15 @@ mod tests {
         }
         assert_eq!(PROPRIO_DIM, 100);
         assert_eq!(sum(&REFERENCE_FIELDS), REFERENCE_DIM);
-        assert_eq!(Layout::new(Task::Football).obs_dim(), 128);
+        assert_eq!(Layout::new(Task::Football).obs_dim(), 133);
     }
 
     #[test]
     fn descriptor_is_versioned_and_names_offsets() {
         let d = Layout::new(Task::BoxJump).descriptor();
-        assert!(d.starts_with("tracc-obs/1;task=box-jump;proprio.root_pos_in_world_m@0+3;"));
+        assert!(d.starts_with("tracc-obs/2;task=box-jump;proprio.root_pos_in_world_m@0+3;"));
         assert!(
-            d.ends_with(";reference.ref_right_foot_offset_in_heading_m@121+3"),
+            d.ends_with(";reference.ref_right_foot_offset_in_heading_m@124+3"),
             "{d}"
         );
         assert_ne!(d, Layout::new(Task::LogWalk).descriptor());
@@ -621,6 +772,7 @@ mod tests {
     fn robot() -> ReferenceTargets {
         ReferenceTargets {
             root_in_world_m: [1.0, 2.0, 0.8],
+            root_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
             hands_feet_in_world_m: [
                 [1.0, 2.2, 1.0],
                 [1.0, 1.8, 1.0],
@@ -684,6 +836,67 @@ mod tests {
                 index: 4
             })
         );
+    }
+
+    #[test]
+    fn the_mask_zeroes_the_normalised_reference_block_exactly() {
+        let l = Layout::new(Task::Backflip);
+        let d = l.obs_dim();
+        let mut raw = [0.5f32; MAX_OBS_DIM];
+        let mut x = [-3.25f32; MAX_OBS_DIM];
+        let r0 = l.reference_offset();
+        raw[r0] = 1.0;
+        apply_reference_mask(&l, &raw[..d], &mut x[..d]).unwrap();
+        assert!(x[..d].iter().all(|&v| v == -3.25), "active: unchanged");
+        raw[r0] = 0.0;
+        apply_reference_mask(&l, &raw[..d], &mut x[..d]).unwrap();
+        assert!(
+            x[r0..d]
+                .iter()
+                .all(|&v| v.to_bits() == 0.0f32.to_bits() || v == 0.0)
+        );
+        assert!(
+            x[..r0].iter().all(|&v| v == -3.25),
+            "other blocks untouched"
+        );
+        assert!(apply_reference_mask(&l, &raw[..d - 1], &mut x[..d]).is_err());
+    }
+
+    #[test]
+    fn tilt_rules_follow_the_reference_only_before_release() {
+        let up = [1.0, 0.0, 0.0, 0.0];
+        // 180° about x: inverted.
+        let inverted = [0.0, 1.0, 0.0, 0.0];
+        let s = core::f64::consts::FRAC_1_SQRT_2;
+        let tipped = [s, s, 0.0, 0.0]; // 90° roll
+        let abs = TiltRule::Absolute;
+        let rel = TiltRule::FollowReference;
+        assert!(!abs.is_fault(&up, &up, true, 0.5));
+        assert!(
+            abs.is_fault(&inverted, &inverted, true, 0.5),
+            "absolute ignores the reference"
+        );
+        assert!(
+            !rel.is_fault(&inverted, &inverted, true, 0.5),
+            "inverted with the reference"
+        );
+        assert!(
+            rel.is_fault(&up, &inverted, true, 0.5),
+            "upright against an inverted reference"
+        );
+        assert!(rel.is_fault(&tipped, &up, true, 0.5));
+        assert!(
+            !rel.is_fault(&tipped, &up, false, 0.5),
+            "no tilt test from τ on"
+        );
+        assert!(abs.is_fault(&tipped, &up, false, 0.5));
+        assert_eq!(TiltRule::for_task(Task::Handstand), rel);
+        assert_eq!(TiltRule::for_task(Task::BoxJump), abs);
+        for r in [abs, rel] {
+            assert_eq!(TiltRule::parse(r.name()), Some(r));
+        }
+        assert_eq!(TiltRule::parse("upright"), None);
+        assert!((relative_uprightness(&tipped, &up)).abs() < 1e-12);
     }
 
     #[test]

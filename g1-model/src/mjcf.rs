@@ -207,6 +207,57 @@ impl Scene {
         }
     }
 
+    /// Height of the static surface a foot (or hand) would stand on at `xy_m` in the world, m:
+    /// the floor (0), the box top over the box's footprint, the patch top over the hand patch,
+    /// the log's upper surface over the log's footprint (`axis height + √(r² − dy²)`). Moving
+    /// objects (the ball) and markers (regions, the goal) are not surfaces; the kick pad is a
+    /// vertical target, not a support. Retargeting grounds feet on this, the task layer measures
+    /// heights above it.
+    pub fn support_height_m(&self, xy_m: [f64; 2]) -> f64 {
+        self.support_surface_m(xy_m).0
+    }
+
+    /// [`Scene::support_height_m`] and the name of that surface: `floor`, `box top`,
+    /// `patch top` or `log top` (the retargeting report counts planted frames per surface).
+    pub fn support_surface_m(&self, xy_m: [f64; 2]) -> (f64, &'static str) {
+        const FLOOR: (f64, &str) = (0.0, "floor");
+        let [x, y] = xy_m;
+        match self {
+            Scene::BoxJump(b) => {
+                let [cx, cy] = b.box_center_xy_m;
+                let h = b.box_half_size_m;
+                if (x - cx).abs() <= h[0] && (y - cy).abs() <= h[1] {
+                    (2.0 * h[2], "box top")
+                } else {
+                    FLOOR
+                }
+            }
+            Scene::Handstand(hs) => {
+                let [cx, cy] = hs.patch_center_xy_m;
+                let h = hs.patch_half_size_m;
+                if (x - cx).abs() <= h[0] && (y - cy).abs() <= h[1] {
+                    (2.0 * h[2], "patch top")
+                } else {
+                    FLOOR
+                }
+            }
+            Scene::LogWalk(l) => {
+                let [sx, sy] = l.start_xy_m;
+                let dy = y - sy;
+                if x >= sx && x <= sx + l.length_m && dy.abs() < l.radius_m {
+                    (
+                        l.axis_height_m.max(l.radius_m)
+                            + (l.radius_m * l.radius_m - dy * dy).sqrt(),
+                        "log top",
+                    )
+                } else {
+                    FLOOR
+                }
+            }
+            Scene::Flat | Scene::KickTarget(_) | Scene::Football(_) | Scene::Backflip(_) => FLOOR,
+        }
+    }
+
     /// Extra `qpos` entries the scene adds after the robot's 36 (free objects), at rest.
     fn object_qpos(&self) -> Vec<f64> {
         match self {
@@ -614,6 +665,24 @@ mod tests {
             for (_, name) in t.objects() {
                 assert!(a.contains(&format!("name=\"{name}\"")), "{t}: {name}");
             }
+        }
+    }
+
+    #[test]
+    fn support_heights_follow_the_objects() {
+        let b = Scene::default_for(Task::BoxJump);
+        assert_eq!(b.support_height_m([0.0, 0.0]), 0.0);
+        assert_eq!(b.support_height_m([0.7, 0.3]), 0.3);
+        assert_eq!(b.support_height_m([1.01, 0.0]), 0.0);
+        let l = Scene::default_for(Task::LogWalk);
+        assert!((l.support_height_m([1.0, 0.0]) - 0.2).abs() < 1e-12);
+        assert!((l.support_height_m([1.0, 0.06]) - (0.1 + 0.08)).abs() < 1e-12);
+        assert_eq!(l.support_height_m([1.0, 0.2]), 0.0);
+        assert_eq!(l.support_height_m([0.2, 0.0]), 0.0);
+        let h = Scene::default_for(Task::Handstand);
+        assert!((h.support_height_m([0.45, 0.0]) - 0.02).abs() < 1e-12);
+        for t in [Task::Flat, Task::KickTarget, Task::Football, Task::Backflip] {
+            assert_eq!(Scene::default_for(t).support_height_m([0.5, 0.0]), 0.0);
         }
     }
 

@@ -10,8 +10,6 @@
 //!   pool. Worlds never share mutable state and each is advanced by exactly one thread per call,
 //!   so results are bit-identical for the same seed and inputs whatever the thread count.
 
-pub mod task_obs;
-
 use std::sync::Arc;
 
 use g1_model::mjcf::{RobotOptions, Scene};
@@ -385,10 +383,42 @@ impl World {
 
     /// Advance `n` physics steps, evaluating the motor PD before each.
     pub fn step(&mut self, n: usize) -> Result<()> {
+        self.step_observed(n, &mut ())
+    }
+
+    /// Advance `n` physics steps, evaluating the motor PD before each and calling `observer`
+    /// after each: what happens between two control steps (a 10 ms kick contact spans 2–3 of
+    /// the 8 physics steps of one control period) is seen at physics rate. After `mj_step`
+    /// the contacts and the derived positions (`xpos`, `site_xpos`) are those computed at the
+    /// start of the step; `qpos` / `qvel` are the integrated ones.
+    pub fn step_observed<O: SubstepObserver + ?Sized>(
+        &mut self,
+        n: usize,
+        observer: &mut O,
+    ) -> Result<()> {
         for _ in 0..n {
             self.apply_motor_pd();
             self.data.step()?;
+            observer.after_substep(self)?;
         }
+        Ok(())
+    }
+}
+
+/// Something that looks at a world after every physics step (see [`World::step_observed`]).
+pub trait SubstepObserver {
+    /// Called after each physics step.
+    fn after_substep(&mut self, world: &World) -> Result<()>;
+    /// Called after the world was reset by code that steps it for the observer
+    /// ([`stand_trial_observed`]): start over from its state. Nothing by default.
+    fn after_reset(&mut self, _world: &World) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// No observer.
+impl SubstepObserver for () {
+    fn after_substep(&mut self, _world: &World) -> Result<()> {
         Ok(())
     }
 }
@@ -665,9 +695,22 @@ pub fn stand_trial(
     state: &RobotState,
     cmd: &[MotorCommand; NUM_JOINTS],
     duration_s: f64,
+    on_control_step: impl FnMut(usize, &RobotState),
+) -> Result<StandReport> {
+    stand_trial_observed(world, state, cmd, duration_s, &mut (), on_control_step)
+}
+
+/// [`stand_trial`] with `observer` seeing every physics step (reset with the world first).
+pub fn stand_trial_observed<O: SubstepObserver + ?Sized>(
+    world: &mut World,
+    state: &RobotState,
+    cmd: &[MotorCommand; NUM_JOINTS],
+    duration_s: f64,
+    observer: &mut O,
     mut on_control_step: impl FnMut(usize, &RobotState),
 ) -> Result<StandReport> {
     world.reset(state)?;
+    observer.after_reset(world)?;
     world.set_command(cmd);
     let start = world.state();
     let z0 = start.pelvis_in_world_m[2];
@@ -677,7 +720,7 @@ pub fn stand_trial(
     let mut max_tau: f64 = 0.0;
     let layout = Arc::clone(&world.layout);
     for k in 0..steps {
-        world.step(g1_model::DECIMATION)?;
+        world.step_observed(g1_model::DECIMATION, observer)?;
         let s = world.state();
         max_dev = max_dev.max((s.pelvis_in_world_m[2] - z0).abs());
         min_up = min_up.min(s.uprightness());

@@ -4,12 +4,16 @@
 //! State mapping: joints from `qpos`/`qvel`, `tau_est` = the motor torque applied in the last
 //! physics step, the IMU from the pelvis IMU site's sensors (world orientation wxyz, gyro,
 //! accelerometer), the base estimate exactly from the free joint.
+//!
+//! An optional physics-step observer ([`g1_sim::SubstepObserver`], e.g. the task layer's
+//! tracker) sees the world after each of the 8 physics steps of a command, so events between
+//! two control ticks are not missed; [`SimHal::with_observer`] attaches it.
 
 use g1_model::mjcf::{RobotOptions, Scene};
 use g1_model::motor::MotorCommand as SimMotorCommand;
 use g1_model::pose::DEFAULT_STANDING;
 use g1_model::{DECIMATION, NUM_JOINTS};
-use g1_sim::{G1Sim, RobotState, World};
+use g1_sim::{G1Sim, RobotState, SubstepObserver, World};
 
 use crate::{Hal, HalError, LowCommand, LowState, Mode};
 
@@ -21,15 +25,16 @@ struct ImuSensors {
     acc: usize,
 }
 
-/// The in-process simulation backend.
+/// The in-process simulation backend, with a physics-step observer `O` (none by default).
 #[derive(Debug)]
-pub struct SimHal {
+pub struct SimHal<O = ()> {
     world: World,
     imu: ImuSensors,
     tick: u64,
+    observer: O,
 }
 
-impl SimHal {
+impl SimHal<()> {
     /// A world of `scene` with the robot at rest in the default standing pose.
     pub fn new(scene: &Scene) -> Result<SimHal, g1_sim::SimError> {
         let sim = G1Sim::from_scene(scene, &RobotOptions::default())?;
@@ -49,7 +54,20 @@ impl SimHal {
             world: sim.world(state)?,
             imu,
             tick: 0,
+            observer: (),
         })
+    }
+}
+
+impl<O> SimHal<O> {
+    /// The same backend with `observer` seeing every physics step from now on.
+    pub fn with_observer<P: SubstepObserver>(self, observer: P) -> SimHal<P> {
+        SimHal {
+            world: self.world,
+            imu: self.imu,
+            tick: self.tick,
+            observer,
+        }
     }
 
     /// The simulated world (for tests and the sim server).
@@ -60,13 +78,28 @@ impl SimHal {
     pub fn world_mut(&mut self) -> &mut World {
         &mut self.world
     }
+
+    /// The observer.
+    pub fn observer(&self) -> &O {
+        &self.observer
+    }
+
+    /// The observer, mutably.
+    pub fn observer_mut(&mut self) -> &mut O {
+        &mut self.observer
+    }
+
+    /// The observer, mutably, beside the world it observes (to reset it at the world's state).
+    pub fn observer_and_world(&mut self) -> (&mut O, &World) {
+        (&mut self.observer, &self.world)
+    }
 }
 
 fn vec3(s: &[f64]) -> [f32; 3] {
     [s[0] as f32, s[1] as f32, s[2] as f32]
 }
 
-impl Hal for SimHal {
+impl<O: SubstepObserver> Hal for SimHal<O> {
     fn read(&mut self, state: &mut LowState) -> Result<(), HalError> {
         let s = self.world.state();
         let d = self.world.data();
@@ -111,7 +144,9 @@ impl Hal for SimHal {
             }
         });
         self.world.set_command(&motors);
-        self.world.step(DECIMATION).map_err(|_| HalError::Backend)?;
+        self.world
+            .step_observed(DECIMATION, &mut self.observer)
+            .map_err(|_| HalError::Backend)?;
         self.tick += 1;
         Ok(())
     }

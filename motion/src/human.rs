@@ -222,15 +222,10 @@ impl HumanMotion {
 
 /// Lowest foot keypoint (ankles, toes) of a frame, m.
 pub fn lowest_foot_z(f: &KeypointFrame) -> f64 {
-    [
-        Keypoint::LeftAnkle,
-        Keypoint::RightAnkle,
-        Keypoint::LeftToe,
-        Keypoint::RightToe,
-    ]
-    .iter()
-    .map(|k| f[k.index()][2])
-    .fold(f64::INFINITY, f64::min)
+    FOOT_KEYPOINTS
+        .iter()
+        .map(|k| f[k.index()][2])
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Subtract a robust ground height (5th percentile of the lowest foot keypoint over the clip)
@@ -248,19 +243,72 @@ pub fn reground(frames: &mut [KeypointFrame]) -> Option<f64> {
 /// Feet within this height of a window's lowest foot count as standing, m.
 const STANCE_BAND_M: f64 = 0.05;
 
+/// The foot keypoints the floor is found from.
+pub const FOOT_KEYPOINTS: [Keypoint; 4] = [
+    Keypoint::LeftAnkle,
+    Keypoint::RightAnkle,
+    Keypoint::LeftToe,
+    Keypoint::RightToe,
+];
+
 /// Remove a slow drift of the floor height, as monocular reconstructions accumulate (GVHMR's
 /// translation creeps up or down over a clip): per frame, the 10th percentile of the lowest foot
 /// keypoint within ±`window_s`, smoothed over the same scale, is taken as that frame's floor
-/// and subtracted. Jumps shorter than the window keep their flight. Not for motions that
-/// really stand on raised objects for long (a box, a log): there keep the constant grounding.
+/// and subtracted. Jumps shorter than the window keep their flight. The floor is flat (z = 0);
+/// [`remove_floor_drift_above`] measures the feet above a scene's surfaces instead (a box, a
+/// log), so that people who really stand on raised objects keep standing on them.
 /// Returns the largest correction, m.
 pub fn remove_floor_drift(frames: &mut [KeypointFrame], fps: f64, window_s: f64) -> f64 {
+    remove_floor_drift_above(frames, fps, window_s, |_, _| 0.0)
+}
+
+/// [`remove_floor_drift`] with the foot heights measured above the support under each foot:
+/// `support_m(frame, keypoint)` is the height of the surface under that foot keypoint in that
+/// frame, in the frames' own height units, m (the retargeter maps each keypoint to where it
+/// lands in the scene, [`crate::retarget::remove_floor_drift_in_scene`]). The drift of a frame
+/// is then `foot height − support height` of its lowest foot, so a foot on a box top is at
+/// drift 0, not 0.3 m up; with a support of 0 everywhere this is bit for bit the flat version.
+/// Returns the largest correction, m.
+pub fn remove_floor_drift_above(
+    frames: &mut [KeypointFrame],
+    fps: f64,
+    window_s: f64,
+    support_m: impl Fn(usize, Keypoint) -> f64,
+) -> f64 {
+    let floor = floor_drift_above(frames, fps, window_s, support_m);
+    let mut worst = 0.0f64;
+    for (f, g) in frames.iter_mut().zip(&floor) {
+        worst = worst.max(g.abs());
+        for p in f.iter_mut() {
+            p[2] -= g;
+        }
+    }
+    worst
+}
+
+/// The per-frame floor offset [`remove_floor_drift_above`] subtracts, m (empty for no frames,
+/// zeros for a bad frame rate or window).
+pub fn floor_drift_above(
+    frames: &[KeypointFrame],
+    fps: f64,
+    window_s: f64,
+    support_m: impl Fn(usize, Keypoint) -> f64,
+) -> Vec<f64> {
     let n = frames.len();
     if n == 0 || !(fps > 0.0 && window_s > 0.0) {
-        return 0.0;
+        return vec![0.0; n];
     }
     let w = ((window_s * fps).round() as usize).max(1);
-    let lows: Vec<f64> = frames.iter().map(lowest_foot_z).collect();
+    let lows: Vec<f64> = frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| {
+            FOOT_KEYPOINTS
+                .iter()
+                .map(|kp| f[kp.index()][2] - support_m(k, *kp))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
     // Per window, the feet that are near the window's lowest are on the floor: their median
     // is the floor (unbiased on a steady drift; flight phases are left out).
     let raw: Vec<f64> = (0..n)
@@ -280,8 +328,7 @@ pub fn remove_floor_drift(frames: &mut [KeypointFrame], fps: f64, window_s: f64)
         })
         .collect();
     let sigma = w as f64 / 2.0;
-    let mut worst = 0.0f64;
-    let floor: Vec<f64> = (0..n)
+    (0..n)
         .map(|k| {
             let (mut acc, mut total) = (0.0, 0.0);
             for (i, g) in raw
@@ -297,14 +344,7 @@ pub fn remove_floor_drift(frames: &mut [KeypointFrame], fps: f64, window_s: f64)
             }
             acc / total
         })
-        .collect();
-    for (f, g) in frames.iter_mut().zip(&floor) {
-        worst = worst.max(g.abs());
-        for p in f.iter_mut() {
-            p[2] -= g;
-        }
-    }
-    worst
+        .collect()
 }
 
 #[cfg(test)]

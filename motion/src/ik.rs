@@ -54,9 +54,22 @@ pub struct Target {
     pub position: Option<([f64; 3], [f64; 3])>,
     /// The body orientation wanted (world, wxyz) and the weight of the rotation error.
     pub orientation: Option<([f64; 4], f64)>,
-    /// Keep the point at or above the floor (z = 0): the weight of the one-sided penalty on
-    /// its depth below it.
-    pub floor: Option<f64>,
+    /// Keep the point at or above a horizontal support surface (the floor, a box top): a
+    /// one-sided penalty on its depth below it.
+    pub floor: Option<Floor>,
+}
+
+/// A one-sided penalty `weight·(height_m − z)²` while a point's world height `z` is below
+/// `height_m`. The height is fixed for one solve: the retargeter looks up the scene's support
+/// under the point (`g1_model::mjcf::Scene::support_height_m`) where the point starts the solve
+/// and re-solves when the point ends over a different surface, so the penalty stays smooth (a
+/// height that changed with the iterate would make the cost jump at an object's edge).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Floor {
+    /// Weight of the penalty, m⁻².
+    pub weight: f64,
+    /// Height of the surface, world z, m (0: the floor).
+    pub height_m: f64,
 }
 
 /// Solver settings.
@@ -200,9 +213,9 @@ fn accumulate(
                 });
             }
         }
-        if let Some(w) = t.floor.filter(|_| p[2] < 0.0) {
+        if let Some(fl) = t.floor.filter(|fl| p[2] < fl.height_m) {
             let r = [p[0] - pelvis_m[0], p[1] - pelvis_m[1], p[2] - pelvis_m[2]];
-            row(-p[2], w, &|d| match d {
+            row(fl.height_m - p[2], fl.weight, &|d| match d {
                 2 => 1.0,
                 0 | 1 => 0.0,
                 3..6 => {
@@ -278,10 +291,10 @@ fn total_cost(x: &Config, warm: &Config, targets: &[Target], settings: &Settings
                 .map(|k| w[k] * (target[k] - p[k]).powi(2))
                 .sum::<f64>();
         }
-        if let Some(w) = t.floor {
-            let z = world_point(f, &t.point_in_body_m)[2];
-            if z < 0.0 {
-                cost += w * z * z;
+        if let Some(fl) = t.floor {
+            let depth = fl.height_m - world_point(f, &t.point_in_body_m)[2];
+            if depth > 0.0 {
+                cost += fl.weight * depth * depth;
             }
         }
         if let Some((target, w)) = t.orientation {

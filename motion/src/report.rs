@@ -1,7 +1,13 @@
 //! Retargeting quality, measured: IK position error of the mapped bodies, joint-limit
 //! violations, foot penetration, foot sliding during contact, joint-speed peaks and root jerk,
 //! per frame and summarised, as a table and as JSON.
+//!
+//! Heights (penetration, planted sole height) are measured above the support surface under
+//! each sole point — the floor, or the scene's box top, log or hand patch
+//! ([`crate::retarget::Ground`]) — and the report counts on which surface the planted feet
+//! stood. Without a scene ([`Report::of_reference`]) the support is the floor at z = 0.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use g1_model::{JOINTS, NUM_JOINTS};
@@ -10,7 +16,8 @@ use serde::Serialize;
 use crate::Reference;
 use crate::ik::Config;
 use crate::retarget::{
-    BODY_MAP, ChainScales, Placement, Retargeted, joint_limit_violations, lowest_sole_z,
+    BODY_MAP, ChainScales, Ground, Placement, Retargeted, SOLE_POINTS_IN_FOOT_M,
+    joint_limit_violations, lowest_sole_clearance_m, sole_points_in_world_m,
 };
 
 /// Mean and maximum of a quantity.
@@ -52,7 +59,7 @@ pub struct BodyError {
 pub struct PerFrame {
     /// Mean IK position error of the mapped bodies, mm (empty without IK).
     pub ik_error_mm: Vec<f64>,
-    /// Depth of the lowest sole point below the floor, mm (0 when above).
+    /// Depth of the deepest sole point below the support under it, mm (0 when above).
     pub penetration_mm: Vec<f64>,
     /// Horizontal foot displacement from the previous frame while in contact in both, mm
     /// (the larger of the two feet; NaN when neither foot is planted).
@@ -74,6 +81,9 @@ pub struct Report {
     pub frames: usize,
     /// Frame rate, frames/s.
     pub fps: f64,
+    /// The scene whose surfaces heights are measured above (its task's name; `flat`: the floor
+    /// at z = 0 only).
+    pub scene: String,
     /// Scale factors (retargeted motions only).
     pub scales: Option<ChainScales>,
     /// Placement in the scene (retargeted motions only).
@@ -86,10 +96,15 @@ pub struct Report {
     pub ik_error_by_body: Vec<BodyError>,
     /// Joint values outside their range (frames × joints); must be 0.
     pub joint_limit_violations: usize,
-    /// Deepest sole point below the floor over the clip, mm.
+    /// Deepest sole point below the support under it over the clip, mm.
     pub foot_penetration_max_mm: f64,
-    /// Height of a planted foot's lowest sole point above the floor, mm (floating feet).
+    /// Height of a planted foot's lowest sole point above the support under that point, mm
+    /// (floating feet).
     pub planted_foot_height_mm: Stat,
+    /// Planted foot-frames (a frame with both feet planted counts twice) by the surface the
+    /// foot stood on: the surface under its lowest sole point relative to the support (`floor`,
+    /// `box top`, `log top`, `patch top`).
+    pub planted_frames_by_surface: BTreeMap<String, usize>,
     /// Foot sliding while in contact, mm per frame.
     pub foot_slide_mm_per_frame: Stat,
     /// Frames with at least one foot in contact.
@@ -116,15 +131,22 @@ fn config(f: &crate::RefFrame) -> Config {
     }
 }
 
-/// Lowest sole point of one foot above the floor, m.
-fn sole_height(c: &Config, foot_body: &str) -> f64 {
-    let frames = c.body_frames();
-    g1_model::body_index(foot_body).map_or(f64::NAN, |b| {
-        let f = frames[b];
-        crate::retarget::SOLE_POINTS_IN_FOOT_M
+/// Per foot (left, right), the smallest height of a sole point above the support under it, m,
+/// and the name of that support.
+fn sole_clearance(c: &Config, ground: &Ground) -> [(f64, &'static str); 2] {
+    let points = sole_points_in_world_m(c);
+    let n = SOLE_POINTS_IN_FOOT_M.len();
+    [0, 1].map(|side| {
+        points[side * n..(side + 1) * n]
             .iter()
-            .map(|p| f.pos_m[2] + g1_model::contract::rotate(&f.quat_wxyz, p)[2])
-            .fold(f64::INFINITY, f64::min)
+            .map(|p| {
+                let (h, name) = ground.surface_m([p[0], p[1]]);
+                (p[2] - h, name)
+            })
+            .fold(
+                (f64::INFINITY, "floor"),
+                |a, b| if b.0 < a.0 { b } else { a },
+            )
     })
 }
 
@@ -133,13 +155,19 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 impl Report {
-    /// Measure a reference alone (an imported CSV: no IK terms).
+    /// Measure a reference alone (an imported CSV: no IK terms) above the flat floor.
     pub fn of_reference(r: &Reference) -> Report {
+        Report::of_reference_on(r, &Ground::FLAT)
+    }
+
+    /// Measure a reference alone above `ground`'s surfaces (a reference placed in a scene:
+    /// `Ground::new(scene, Placement::IDENTITY)`).
+    pub fn of_reference_on(r: &Reference, ground: &Ground) -> Report {
         let n = r.frames.len();
         let penetration_mm: Vec<f64> = r
             .frames
             .iter()
-            .map(|f| (-lowest_sole_z(&config(f))).max(0.0) * 1e3)
+            .map(|f| (-lowest_sole_clearance_m(&config(f), ground)).max(0.0) * 1e3)
             .collect();
         let slide_mm: Vec<f64> = (0..n)
             .map(|k| {
@@ -189,11 +217,18 @@ impl Report {
             })
             .collect();
         let mut planted = Vec::new();
+        let mut planted_frames_by_surface = BTreeMap::new();
         for f in &r.frames {
-            let c = config(f);
-            for (side, body) in [(0, "left_ankle_roll_link"), (1, "right_ankle_roll_link")] {
+            if !(f.foot_contact[0] || f.foot_contact[1]) {
+                continue;
+            }
+            let clearance = sole_clearance(&config(f), ground);
+            for (side, (height_m, surface)) in clearance.iter().enumerate() {
                 if f.foot_contact[side] {
-                    planted.push(sole_height(&c, body) * 1e3);
+                    planted.push(height_m * 1e3);
+                    *planted_frames_by_surface
+                        .entry((*surface).to_string())
+                        .or_insert(0) += 1;
                 }
             }
         }
@@ -202,6 +237,7 @@ impl Report {
             source: r.source.clone(),
             frames: n,
             fps: r.fps,
+            scene: ground.scene.task().to_string(),
             scales: None,
             placement: None,
             ik_position_error_mm: None,
@@ -210,6 +246,7 @@ impl Report {
             joint_limit_violations: joint_limit_violations(r),
             foot_penetration_max_mm: penetration_mm.iter().copied().fold(0.0, f64::max),
             planted_foot_height_mm: Stat::of(&planted),
+            planted_frames_by_surface,
             foot_slide_mm_per_frame: Stat::of(&slides),
             contact_frames: [0, 1].map(|s| r.frames.iter().filter(|f| f.foot_contact[s]).count()),
             joint_speed_peak_rad_s: peak.0,
@@ -228,9 +265,10 @@ impl Report {
         }
     }
 
-    /// Measure a retargeting result (adds the IK terms).
+    /// Measure a retargeting result (adds the IK terms), above the surfaces it was grounded on
+    /// ([`Retargeted::ground`]).
     pub fn of_retarget(rt: &Retargeted) -> Report {
-        let mut rep = Report::of_reference(&rt.reference);
+        let mut rep = Report::of_reference_on(&rt.reference, &rt.ground);
         let per_frame: Vec<f64> = rt
             .targets_m
             .iter()
@@ -278,6 +316,7 @@ impl Report {
             let _ = writeln!(s, "  {k:<38} {v}");
         };
         line("source", self.source.clone());
+        line("scene", self.scene.clone());
         line(
             "frames",
             format!(
@@ -326,6 +365,18 @@ impl Report {
             ),
         );
         line(
+            "planted feet on (foot-frames)",
+            if self.planted_frames_by_surface.is_empty() {
+                "none".into()
+            } else {
+                self.planted_frames_by_surface
+                    .iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            },
+        );
+        line(
             "foot slide in contact, mm/frame",
             format!(
                 "{:.2} mean / {:.2} max",
@@ -358,5 +409,63 @@ impl Report {
             ),
         );
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use g1_model::mjcf::{Scene, Task};
+
+    #[test]
+    fn heights_are_measured_above_the_surface_under_the_feet() {
+        // The synthetic crouch stands with both feet planted on the floor at the origin.
+        let on_floor = crate::synthetic::crouch(1.0, 0.1, 30.0).unwrap();
+        let flat = Report::of_reference(&on_floor);
+        assert_eq!(flat.scene, "flat");
+        assert_eq!(
+            flat.planted_frames_by_surface,
+            BTreeMap::from([("floor".to_string(), 2 * on_floor.frames.len())])
+        );
+        // The same motion raised 0.3 m and moved onto the box-jump scene's box (x 0.4–1.0 m).
+        let mut on_box = on_floor.clone();
+        for f in &mut on_box.frames {
+            f.pelvis_in_world_m[0] += 0.7;
+            f.pelvis_in_world_m[2] += 0.3;
+            for b in &mut f.bodies_in_world_m {
+                b[0] += 0.7;
+                b[2] += 0.3;
+            }
+        }
+        let ground = Ground::new(Scene::default_for(Task::BoxJump), Placement::IDENTITY);
+        let boxed = Report::of_reference_on(&on_box, &ground);
+        assert_eq!(boxed.scene, "box-jump");
+        assert_eq!(
+            boxed.planted_frames_by_surface,
+            BTreeMap::from([("box top".to_string(), 2 * on_box.frames.len())])
+        );
+        let same = |a: f64, b: f64| (a - b).abs() < 1e-9;
+        assert!(same(
+            boxed.planted_foot_height_mm.mean,
+            flat.planted_foot_height_mm.mean
+        ));
+        assert!(same(
+            boxed.foot_penetration_max_mm,
+            flat.foot_penetration_max_mm
+        ));
+        // Measured above z = 0, the feet on the box float 0.3 m; lowered by 5 cm into the box,
+        // they penetrate its top by 5 cm.
+        assert!(Report::of_reference(&on_box).planted_foot_height_mm.mean > 299.0);
+        for f in &mut on_box.frames {
+            f.pelvis_in_world_m[2] -= 0.05;
+        }
+        let sunk = Report::of_reference_on(&on_box, &ground);
+        assert!(
+            (sunk.foot_penetration_max_mm - 50.0 - flat.foot_penetration_max_mm).abs() < 1e-6,
+            "{}",
+            sunk.foot_penetration_max_mm
+        );
+        let table = boxed.table();
+        assert!(table.contains("box top 62"), "{table}");
     }
 }

@@ -367,3 +367,38 @@ impl OnnxPolicy {
         Ok(())
     }
 }
+
+/// What the network of `ckpt` receives for one observation, computed by ONNX Runtime on the
+/// exported graph's input stage ([`crate::onnx::build_input_stage`]: normalisation, clipping,
+/// the reference mask). Diagnostics and parity tests; the runtime uses [`OnnxPolicy`].
+pub fn network_input(ckpt: &crate::Checkpoint, obs: &[f32]) -> Result<Vec<f32>> {
+    let name = "<input stage>";
+    let rt = |message: String| Error::Runtime {
+        path: name.into(),
+        message,
+    };
+    let d = ckpt.config.obs_dim();
+    if obs.len() != d {
+        return Err(rt(format!(
+            "observation has {} values, the network takes {d}",
+            obs.len()
+        )));
+    }
+    let bytes = crate::onnx::to_bytes(&crate::onnx::build_input_stage(ckpt)?)?;
+    let env = environment().map_err(rt)?;
+    let mut session = Session::builder(env)
+        .map_err(|e| rt(e.to_string()))?
+        .with_intra_threads(1)
+        .map_err(|e| rt(e.to_string()))?
+        .commit_from_memory(&bytes)
+        .map_err(|e| rt(e.to_string()))?;
+    let input = ort::value::Tensor::from_array(([1usize, d], obs.to_vec()))
+        .map_err(|e| rt(e.to_string()))?;
+    let outputs = session
+        .run(ort::inputs![INPUT_NAME => input])
+        .map_err(|e| rt(e.to_string()))?;
+    let (_, data) = outputs[crate::onnx::NETWORK_INPUT_NAME]
+        .try_extract_tensor::<f32>()
+        .map_err(|e| rt(e.to_string()))?;
+    Ok(data.to_vec())
+}

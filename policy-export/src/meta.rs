@@ -2,11 +2,11 @@
 //!
 //! Every exported file carries, as ONNX `metadata_props` (keys `tracc.*`): the file format, the
 //! observation layout version and descriptor, the task, the joint names in motor order, the
-//! default pose, kp / kd, action scales, the control period, input/output sizes, the PoNR window
-//! and τ* when known. Numbers are written with Rust's shortest round-trip formatting, so the
+//! default pose, kp / kd, action scales, the control period, input/output sizes, the tilt rule
+//! the policy was trained under (the runtime applies it), the PoNR window and τ* when known. Numbers are written with Rust's shortest round-trip formatting, so the
 //! check compares them exactly.
 
-use g1_model::contract::{ACTION_DIM, LAYOUT_VERSION, Layout};
+use g1_model::contract::{ACTION_DIM, LAYOUT_VERSION, Layout, TiltRule};
 use g1_model::task::Task;
 use g1_model::{CONTROL_DT_S, JOINTS, NUM_JOINTS, pose};
 
@@ -40,6 +40,9 @@ pub struct PolicyMetadata {
     pub obs_dim: usize,
     /// Action size.
     pub action_dim: usize,
+    /// The tilt test the policy was trained under and the runtime applies
+    /// ([`g1_model::contract::TiltRule`]).
+    pub tilt_rule: TiltRule,
     /// PoNR window, s.
     pub ponr_window_s: Option<(f64, f64)>,
     /// Measured τ*, s.
@@ -100,6 +103,7 @@ impl PolicyMetadata {
             control_dt_s: CONTROL_DT_S,
             obs_dim: layout.obs_dim(),
             action_dim: ACTION_DIM,
+            tilt_rule: TiltRule::for_task(task),
             ponr_window_s,
             tau_star_s,
         }
@@ -120,6 +124,7 @@ impl PolicyMetadata {
             ("tracc.control_dt_s", self.control_dt_s.to_string()),
             ("tracc.obs_dim", self.obs_dim.to_string()),
             ("tracc.action_dim", self.action_dim.to_string()),
+            ("tracc.tilt_rule", self.tilt_rule.name().to_string()),
         ];
         if let Some((a, b)) = self.ponr_window_s {
             v.push(("tracc.ponr_window_s", format!("{a},{b}")));
@@ -170,6 +175,10 @@ impl PolicyMetadata {
             control_dt_s: num("tracc.control_dt_s")?,
             obs_dim: count("tracc.obs_dim")?,
             action_dim: count("tracc.action_dim")?,
+            tilt_rule: {
+                let v = req("tracc.tilt_rule")?;
+                TiltRule::parse(&v).ok_or_else(|| bad("tracc.tilt_rule", &v))?
+            },
             ponr_window_s: match get("tracc.ponr_window_s") {
                 None => None,
                 Some(v) => {
@@ -223,7 +232,10 @@ impl PolicyMetadata {
                 return Err(mismatch(&format!("joint {i}"), name.clone(), j.name.into()));
             }
         }
-        let expected = PolicyMetadata::for_task(task, self.ponr_window_s, self.tau_star_s);
+        let expected = PolicyMetadata {
+            tilt_rule: self.tilt_rule,
+            ..PolicyMetadata::for_task(task, self.ponr_window_s, self.tau_star_s)
+        };
         if self.layout != expected.layout {
             let first = self
                 .layout
@@ -306,6 +318,20 @@ mod tests {
         .expect("parses");
         assert_eq!(back, m);
         assert_eq!(back.check(), Ok(Task::Handstand));
+        assert_eq!(
+            back.tilt_rule,
+            TiltRule::FollowReference,
+            "handstands invert"
+        );
+        let bad = PolicyMetadata::from_props(|k| {
+            if k == "tracc.tilt_rule" {
+                Some("upright-ish".into())
+            } else {
+                props.iter().find(|(kk, _)| kk == k).map(|(_, v)| v.clone())
+            }
+        })
+        .unwrap_err();
+        assert!(bad.to_string().contains("tracc.tilt_rule"), "{bad}");
     }
 
     #[test]
@@ -315,12 +341,12 @@ mod tests {
         let e = m.check().unwrap_err().to_string();
         assert!(e.contains("28 joints") && e.contains("29 joints"), "{e}");
         let mut m = PolicyMetadata::for_task(Task::Football, None, None);
-        m.layout_version = 2;
+        m.layout_version = LAYOUT_VERSION + 1;
         assert!(
             m.check()
                 .unwrap_err()
                 .to_string()
-                .contains("layout version differs: file has 2")
+                .contains("layout version differs: file has 3")
         );
         let mut m = PolicyMetadata::for_task(Task::Football, None, None);
         m.kp[3] += 1.0;

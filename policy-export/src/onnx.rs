@@ -1,8 +1,11 @@
 //! The exported ONNX graph, built from standard operators (opset 17).
 //!
-//! `obs [1, D] → (obs − mean) · inv_std → clip ±c → slice into the three blocks → encoders →
-//! tokens [3, T] + embedding → pre-norm transformer layers → LayerNorm → flatten → ELU head →
-//! action [1, 29]`. The batch dimension is fixed to 1: the runtime infers one observation per tick.
+//! `obs [1, D] → (obs − mean) · inv_std → clip ±c → slice into the three blocks, the reference
+//! block × the raw ref_active → encoders → tokens [3, T] + embedding → pre-norm transformer
+//! layers → LayerNorm → flatten → ELU head → action [1, 29]`. The batch dimension is fixed to 1:
+//! the runtime infers one observation per tick. The masking rule is the contract's
+//! ([`g1_model::contract::apply_reference_mask`]): a reference block masked from τ on reaches
+//! the encoders as exact zeros whatever the normaliser holds.
 
 use onnx_protobuf::{
     AttributeProto, GraphProto, Message, ModelProto, NodeProto, OperatorSetIdProto,
@@ -195,6 +198,93 @@ impl Graph<'_> {
     }
 }
 
+impl Graph<'_> {
+    /// The network's input stage: the normaliser (`(obs − mean) · inv_std`, clipped), sliced
+    /// into the three token blocks, the reference block multiplied by the raw `ref_active`.
+    fn input_blocks(&mut self) -> Result<[String; 3]> {
+        let c = &self.ckpt.config;
+        let d = c.obs_dim();
+        let (mean, inv_std) = self.ckpt.normaliser_f32();
+        let mean = self.init_f32("obs_norm.mean", &[d], mean);
+        let inv_std = self.init_f32("obs_norm.inv_std", &[d], inv_std);
+        let centred = self.node("Sub", &[INPUT_NAME, &mean], vec![]);
+        let scaled = self.node("Mul", &[&centred, &inv_std], vec![]);
+        let lo = self.init_f32("obs_norm.clip_min", &[], vec![-(c.obs_clip as f32)]);
+        let hi = self.init_f32("obs_norm.clip_max", &[], vec![c.obs_clip as f32]);
+        let x = self.node("Clip", &[&scaled, &lo, &hi], vec![]);
+        let axes = self.init_i64("axes", &[1]);
+        let mut start = 0i64;
+        let mut parts = Vec::with_capacity(3);
+        for dim in c.block_dims() {
+            let s = self.init_i64("start", &[start]);
+            let e = self.init_i64("end", &[start + dim as i64]);
+            parts.push(self.node("Slice", &[&x, &s, &e, &axes], vec![]));
+            start += dim as i64;
+        }
+        let a = (c.proprio_dim + c.task_dim + g1_model::contract::REF_ACTIVE_IN_BLOCK) as i64;
+        let s = self.init_i64("start", &[a]);
+        let e = self.init_i64("end", &[a + 1]);
+        let active = self.node("Slice", &[INPUT_NAME, &s, &e, &axes], vec![]);
+        let masked = self.node("Mul", &[&parts[2], &active], vec![]);
+        Ok([parts[0].clone(), parts[1].clone(), masked])
+    }
+}
+
+/// A graph of the input stage alone: `obs [1, D] → network_input [1, D]`, what the encoders of
+/// [`build`]'s graph receive (normalised, clipped, the reference block masked), built by the
+/// same code. For diagnostics and the parity tests ([`crate::load::network_input`]).
+pub fn build_input_stage(ckpt: &Checkpoint) -> Result<ModelProto> {
+    let c = &ckpt.config;
+    c.validate().map_err(Error::Export)?;
+    let d = c.obs_dim();
+    let mut g = Graph {
+        ckpt,
+        g: GraphProto {
+            name: "tracc_policy_input".into(),
+            ..Default::default()
+        },
+        n: 0,
+    };
+    let blocks = g.input_blocks()?;
+    let refs: Vec<&str> = blocks.iter().map(String::as_str).collect();
+    let out = g.node("Concat", &refs, vec![attr_int("axis", 1)]);
+    if let Some(last) = g.g.node.last_mut() {
+        for o in &mut last.output {
+            if *o == out {
+                *o = NETWORK_INPUT_NAME.into();
+            }
+        }
+    }
+    g.g.input.push(value_info(INPUT_NAME, &[1, d as i64]));
+    g.g.output
+        .push(value_info(NETWORK_INPUT_NAME, &[1, d as i64]));
+    Ok(model(g.g, "tracc policy-export (input stage)", Vec::new()))
+}
+
+/// A model of opset [`OPSET`] around a graph.
+fn model(
+    graph: GraphProto,
+    producer: &str,
+    metadata_props: Vec<StringStringEntryProto>,
+) -> ModelProto {
+    ModelProto {
+        ir_version: IR_VERSION,
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET,
+            ..Default::default()
+        }],
+        producer_name: producer.into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        graph: Some(graph).into(),
+        metadata_props,
+        ..Default::default()
+    }
+}
+
+/// Output name of [`build_input_stage`]'s graph.
+pub const NETWORK_INPUT_NAME: &str = "network_input";
+
 /// Build the ONNX model of a checkpoint with the given metadata.
 pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
     let c = &ckpt.config;
@@ -217,27 +307,12 @@ pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
     let t = c.token_dim;
     let eps = c.ln_eps as f32;
 
-    // Normaliser.
-    let (mean, inv_std) = ckpt.normaliser_f32();
-    let mean = g.init_f32("obs_norm.mean", &[d], mean);
-    let inv_std = g.init_f32("obs_norm.inv_std", &[d], inv_std);
-    let centred = g.node("Sub", &[INPUT_NAME, &mean], vec![]);
-    let scaled = g.node("Mul", &[&centred, &inv_std], vec![]);
-    let lo = g.init_f32("obs_norm.clip_min", &[], vec![-(c.obs_clip as f32)]);
-    let hi = g.init_f32("obs_norm.clip_max", &[], vec![c.obs_clip as f32]);
-    let x = g.node("Clip", &[&scaled, &lo, &hi], vec![]);
-
-    // Encoders → tokens [3, T] (batch 1 is implicit from here on: every linear is one Gemm).
-    let axes = g.init_i64("axes", &[1]);
+    // Normaliser and mask.
+    let blocks = g.input_blocks()?;
     let mut tokens = Vec::new();
-    let mut start = 0i64;
-    for (block, dim) in TOKEN_BLOCKS.iter().zip(c.block_dims()) {
-        let s = g.init_i64("start", &[start]);
-        let e = g.init_i64("end", &[start + dim as i64]);
-        let part = g.node("Slice", &[&x, &s, &e, &axes], vec![]);
-        start += dim as i64;
+    for ((block, dim), part) in TOKEN_BLOCKS.iter().zip(c.block_dims()).zip(&blocks) {
         let h = g.gemm(
-            &part,
+            part,
             &format!("actor.enc_{block}.l0"),
             dim,
             c.encoder_hidden,
@@ -324,27 +399,16 @@ pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
     g.g.output
         .push(value_info(OUTPUT_NAME, &[1, c.action_dim as i64]));
 
-    Ok(ModelProto {
-        ir_version: IR_VERSION,
-        opset_import: vec![OperatorSetIdProto {
-            domain: String::new(),
-            version: OPSET,
+    let props = meta
+        .to_props()
+        .into_iter()
+        .map(|(key, value)| StringStringEntryProto {
+            key,
+            value,
             ..Default::default()
-        }],
-        producer_name: "tracc policy-export".into(),
-        producer_version: env!("CARGO_PKG_VERSION").into(),
-        graph: Some(g.g).into(),
-        metadata_props: meta
-            .to_props()
-            .into_iter()
-            .map(|(key, value)| StringStringEntryProto {
-                key,
-                value,
-                ..Default::default()
-            })
-            .collect(),
-        ..Default::default()
-    })
+        })
+        .collect();
+    Ok(model(g.g, "tracc policy-export", props))
 }
 
 /// Serialise a model.

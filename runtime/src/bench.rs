@@ -14,13 +14,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use g1_model::mjcf::{Scene, Task};
-use g1_sim::task_obs::TaskObserver;
 use hal::shm::{ShmHal, ShmRobot};
 use hal::sim::SimHal;
 use hal::{Hal, LowCommand, LowState, TaskState};
 use policy_export::{Checkpoint, OnnxPolicy, PolicyConfig, SessionOptions, onnx};
 use runtime::controller::{Controller, ControllerConfig};
 use runtime::log::{Safety, TickRecord};
+use task::TaskTracker;
 
 fn stats_us(mut ns: Vec<u64>) -> (f64, f64, f64) {
     ns.sort_unstable();
@@ -29,8 +29,7 @@ fn stats_us(mut ns: Vec<u64>) -> (f64, f64, f64) {
 }
 
 struct Rig {
-    hal: SimHal,
-    obs: TaskObserver,
+    hal: SimHal<TaskTracker>,
     ctl: Controller,
     policy: OnnxPolicy,
     state: LowState,
@@ -44,12 +43,14 @@ impl Rig {
         let task = Task::BoxJump;
         let bytes = onnx::export(&Checkpoint::random(PolicyConfig::paper(task), 9, 0.05))?;
         let policy = OnnxPolicy::from_bytes(&bytes, "bench.onnx", SessionOptions::default())?;
-        let hal = SimHal::new(&Scene::default_for(task))?;
-        let obs = TaskObserver::new(task, hal.world().data().model())?;
+        let scene = Scene::default_for(task);
+        let hal = SimHal::new(&scene)?;
+        let mut tracker = TaskTracker::new(&scene, hal.world().data().model(), None)?;
+        tracker.reset(hal.world())?;
+        let hal = hal.with_observer(tracker);
         let start = hal.world().state();
         Ok(Rig {
             hal,
-            obs,
             ctl: Controller::new(ControllerConfig::new(task, 1.0)),
             policy,
             state: LowState::default(),
@@ -63,7 +64,7 @@ impl Rig {
     fn tick(&mut self) -> Result<u64> {
         let fresh = self.hal.read(&mut self.state).is_ok();
         let dim = self.ctl.layout().task_dim();
-        self.obs.write(self.hal.world(), &mut self.block[..dim])?;
+        self.hal.observer().write_block(&mut self.block[..dim])?;
         let t = Instant::now();
         self.ctl.tick(
             fresh.then_some(&self.state),
@@ -79,6 +80,8 @@ impl Rig {
         if self.rec.safety != Safety::Running {
             // The untrained policy falls: start a new episode so the policy keeps running.
             self.hal.world_mut().reset(&self.start)?;
+            let (tracker, world) = self.hal.observer_and_world();
+            tracker.reset(world)?;
             self.ctl = Controller::new(ControllerConfig::new(Task::BoxJump, 1.0));
         }
         Ok(ns)

@@ -8,7 +8,7 @@
 //! Time is the tick count × the control period (an injected clock: no wall time is read).
 
 use g1_model::contract::{
-    self, ACTION_DIM, Layout, MAX_OBS_DIM, Proprio, ReferenceClock, ReferenceTargets,
+    self, ACTION_DIM, Layout, MAX_OBS_DIM, Proprio, ReferenceClock, ReferenceTargets, TiltRule,
 };
 use g1_model::kinematics::{Frame, hands_feet};
 use g1_model::task::Task;
@@ -38,8 +38,12 @@ pub struct ControllerConfig {
     pub reference_duration_s: f64,
     /// Ticks without a fresh state before damping (3 ticks = 100 ms at 30 Hz).
     pub watchdog_ticks: u32,
-    /// Damping below this pelvis uprightness (world-z of the body z axis; 0.5 = 60° tilt).
+    /// Damping below this pelvis uprightness (world-z of the body z axis; 0.5 = 60° tilt), or,
+    /// under [`TiltRule::FollowReference`], below this cosine of the tilt from the reference.
     pub min_uprightness: f32,
+    /// Which tilt test damps: the policy file's `tracc.tilt_rule`, the rule the policy was
+    /// trained under.
+    pub tilt_rule: TiltRule,
     /// Damping above this multiple of a joint's velocity limit.
     pub velocity_limit_factor: f32,
     /// kd of the damping mode, N·m·s/rad (Unitree's damping command uses 8).
@@ -55,6 +59,7 @@ impl ControllerConfig {
             reference_duration_s: tau_s.max(CONTROL_DT_S),
             watchdog_ticks: 3,
             min_uprightness: 0.5,
+            tilt_rule: TiltRule::for_task(task),
             velocity_limit_factor: 1.5,
             damping_kd: 8.0,
         }
@@ -85,6 +90,7 @@ impl StandingReference {
         StandingReference {
             targets: ReferenceTargets {
                 root_in_world_m: root,
+                root_quat_wxyz: upright,
                 hands_feet_in_world_m: hands_feet(&frame, &pose::DEFAULT_STANDING.q_rad),
             },
         }
@@ -193,7 +199,7 @@ impl Controller {
         }
         if let (true, Some(s)) = (fresh, state) {
             self.last_state_tick = Some(s.tick);
-            self.check_state(s);
+            self.check_state(s, t_s);
         }
         if let Safety::Damping(_) = self.safety {
             self.last_command =
@@ -219,7 +225,7 @@ impl Controller {
         rec.safety = self.safety;
     }
 
-    fn check_state(&mut self, s: &LowState) {
+    fn check_state(&mut self, s: &LowState, t_s: f64) {
         if let Some(group) = s.first_non_finite() {
             let code = match group {
                 "motors" => 0,
@@ -233,8 +239,19 @@ impl Controller {
             self.damp(DampingReason::NoBaseEstimate);
             return;
         }
-        let [_, x, y, _] = s.imu.quat_wxyz;
-        if 1.0 - 2.0 * (x * x + y * y) < self.cfg.min_uprightness {
+        let standing = *self
+            .reference
+            .get_or_insert_with(|| StandingReference::at(s));
+        let reference_quat = self
+            .external
+            .map_or(standing.targets.root_quat_wxyz, |t| t.root_quat_wxyz);
+        let active = t_s < self.cfg.tau_s;
+        if self.cfg.tilt_rule.is_fault(
+            &s.imu.quat_wxyz.map(f64::from),
+            &reference_quat,
+            active,
+            f64::from(self.cfg.min_uprightness),
+        ) {
             self.damp(DampingReason::Tilt);
             return;
         }
@@ -285,6 +302,7 @@ impl Controller {
         };
         let robot = ReferenceTargets {
             root_in_world_m: pelvis,
+            root_quat_wxyz: quat,
             hands_feet_in_world_m: hands_feet(
                 &Frame {
                     pos_m: pelvis,
@@ -475,6 +493,49 @@ mod tests {
             &mut rec,
         );
         assert_eq!(rec.safety, Safety::Damping(DampingReason::EStop));
+    }
+
+    #[test]
+    fn the_tilt_rule_follows_an_inverted_reference_until_release() {
+        let inverted_quat = [0.0f32, 1.0, 0.0, 0.0];
+        let mut inverted = standing(2);
+        inverted.imu.quat_wxyz = inverted_quat;
+        // Absolute (kick, box jump, …): an inverted pelvis damps.
+        let mut c = Controller::new(ControllerConfig::new(Task::BoxJump, 1.0));
+        let rec = run(&mut c, &[Some(standing(1)), Some(inverted)]);
+        assert_eq!(rec.safety, Safety::Damping(DampingReason::Tilt));
+        // Follow the reference (handstand): inverted with an inverted reference runs on …
+        let mut cfg = ControllerConfig::new(Task::Handstand, 3.0 * CONTROL_DT_S);
+        assert_eq!(cfg.tilt_rule, TiltRule::FollowReference);
+        let mut c = Controller::new(cfg);
+        let mut flipped = StandingReference::at(&standing(1)).targets;
+        flipped.root_quat_wxyz = [0.0, 1.0, 0.0, 0.0];
+        c.set_reference(Some(flipped));
+        let rec = run(&mut c, &[Some(inverted), Some(standing(3))]);
+        assert_eq!(
+            rec.safety,
+            Safety::Damping(DampingReason::Tilt),
+            "upright against it"
+        );
+        let mut c = Controller::new(cfg);
+        c.set_reference(Some(flipped));
+        let mut later = inverted;
+        let mut states = Vec::new();
+        for tick in 1..=5 {
+            later.tick = tick;
+            states.push(Some(later));
+        }
+        let rec = run(&mut c, &states);
+        assert_eq!(
+            rec.safety,
+            Safety::Running,
+            "inverted with the reference, then past τ"
+        );
+        // … and from τ on there is no tilt test even against an upright reference.
+        cfg.tau_s = 0.0;
+        let mut c = Controller::new(cfg);
+        let rec = run(&mut c, &states[..2]);
+        assert_eq!(rec.safety, Safety::Running);
     }
 
     #[test]

@@ -18,7 +18,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use g1_model::mjcf::{Scene, Task};
-use g1_sim::task_obs::TaskObserver;
 use hal::shm::{ShmHal, ShmRobot, serve_lockstep};
 use hal::sim::SimHal;
 use hal::{Hal, LowCommand, LowState};
@@ -26,6 +25,7 @@ use policy_export::{OnnxPolicy, SessionOptions};
 use runtime::controller::{Controller, ControllerConfig};
 use runtime::log::{LogMeta, LogWriter, Safety, TickRecord, decode_header, records};
 use sha2::{Digest, Sha256};
+use task::TaskTracker;
 
 #[derive(Parser)]
 #[command(
@@ -189,11 +189,7 @@ fn run(args: &RunArgs) -> Result<()> {
         },
     };
     let mut link = match args.backend {
-        Backend::Sim => {
-            let hal = SimHal::new(&Scene::default_for(args.task))?;
-            let obs = TaskObserver::new(args.task, hal.world().data().model())?;
-            Link::Sim(Box::new((hal, obs)))
-        }
+        Backend::Sim => Link::Sim(Box::new(task_world(&Scene::default_for(args.task))?)),
         Backend::Shm => {
             let hal = ShmHal::open(&args.link, std::time::Duration::from_secs(10))?;
             Link::Shm(Box::new(if args.realtime {
@@ -205,7 +201,9 @@ fn run(args: &RunArgs) -> Result<()> {
     };
     let file = File::create(log_path).with_context(|| format!("create {}", log_path.display()))?;
     let mut log = LogWriter::new(file, &meta)?;
-    let mut ctl = Controller::new(controller_config(args.task, args.tau, reference.as_ref()));
+    let mut cfg = controller_config(args.task, args.tau, reference.as_ref());
+    cfg.tilt_rule = policy.metadata().tilt_rule;
+    let mut ctl = Controller::new(cfg);
     let mut task_block = [0f32; g1_model::contract::MAX_TASK_DIM];
     let task_block = &mut task_block[..ctl.layout().task_dim()];
     let mut state = LowState::default();
@@ -237,15 +235,54 @@ fn run(args: &RunArgs) -> Result<()> {
         }
     }
     println!(
-        "runtime: {ticks} ticks of `{}` at 30 Hz in the {backend} backend, τ = {} s",
-        args.task, args.tau
+        "runtime: {ticks} ticks of `{}` at 30 Hz in the {backend} backend, τ = {} s, tilt rule {} (from the policy file)",
+        args.task,
+        args.tau,
+        policy.metadata().tilt_rule.name()
     );
     match entered {
         None => println!("  safety: running throughout"),
         Some((tick, reason)) => println!("  safety: damping from tick {tick} ({reason:?})"),
     }
     println!("  log: {} ({} records)", log_path.display(), log.records());
+    if let Link::Sim(hal) = &link {
+        print_task(hal.observer());
+    }
     Ok(())
+}
+
+/// A simulated world of `scene` whose task layer samples every physics step.
+fn task_world(scene: &Scene) -> Result<SimHal<TaskTracker>> {
+    let hal = SimHal::new(scene)?;
+    let mut tracker = TaskTracker::new(scene, hal.world().data().model(), None)?;
+    tracker.reset(hal.world())?;
+    Ok(hal.with_observer(tracker))
+}
+
+/// The task layer's verdict on a simulated run (Table IV, judged at physics rate).
+fn print_task(t: &TaskTracker) {
+    let s = t.state();
+    let task = t.geometry().task();
+    if task == Task::Flat {
+        return;
+    }
+    let events: Vec<&str> = task::Event::ALL
+        .into_iter()
+        .filter(|e| e.task() == task && s.latched(*e))
+        .map(task::Event::name)
+        .collect();
+    println!(
+        "  task: {} (success {}, fallen {}, hold {:.2} s, events: {})",
+        task,
+        if s.succeeded() { "yes" } else { "no" },
+        if s.fallen { "yes" } else { "no" },
+        s.hold_s,
+        if events.is_empty() {
+            "none".to_string()
+        } else {
+            events.join(", ")
+        }
+    );
 }
 
 /// A reference motion: a tracc reference file, or a 36-column G1 CSV at 30 fps (`.csv`).
@@ -264,6 +301,7 @@ fn reference_at(r: &motion::Reference, t_s: f64) -> g1_model::contract::Referenc
     let b = &r.frames[k].bodies_in_world_m;
     g1_model::contract::ReferenceTargets {
         root_in_world_m: b[0],
+        root_quat_wxyz: r.frames[k].pelvis_quat_wxyz,
         hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
     }
 }
@@ -282,7 +320,7 @@ fn controller_config(
 
 /// Where states come from: the in-process world, or shared memory.
 enum Link {
-    Sim(Box<(SimHal, TaskObserver)>),
+    Sim(Box<SimHal<TaskTracker>>),
     Shm(Box<ShmHal>),
 }
 
@@ -291,10 +329,9 @@ impl Link {
     /// business).
     fn read(&mut self, state: &mut LowState, task_block: &mut [f32]) -> Result<bool> {
         match self {
-            Link::Sim(sim) => {
-                let (hal, obs) = &mut **sim;
+            Link::Sim(hal) => {
                 let fresh = hal.read(state).is_ok();
-                obs.write(hal.world(), task_block)?;
+                hal.observer().write_block(task_block)?;
                 Ok(fresh)
             }
             Link::Shm(hal) => {
@@ -310,7 +347,7 @@ impl Link {
 
     fn write(&mut self, cmd: &LowCommand, tick: u64) -> Result<()> {
         let r = match self {
-            Link::Sim(sim) => sim.0.write(cmd),
+            Link::Sim(hal) => hal.write(cmd),
             Link::Shm(hal) => hal.write(cmd),
         };
         r.map_err(|e| anyhow::anyhow!("tick {tick}: the backend refused the command: {e}"))
@@ -318,8 +355,7 @@ impl Link {
 }
 
 fn sim_server(task: Task, link: &str, idle_timeout_s: f64, realtime: bool) -> Result<()> {
-    let mut hal = SimHal::new(&Scene::default_for(task))?;
-    let mut obs = TaskObserver::new(task, hal.world().data().model())?;
+    let mut hal = task_world(&Scene::default_for(task))?;
     let mut end = ShmRobot::open(link, std::time::Duration::from_secs_f64(idle_timeout_s))?;
     let dim = g1_model::contract::Layout::new(task).task_dim();
     let mode = if realtime {
@@ -328,11 +364,13 @@ fn sim_server(task: Task, link: &str, idle_timeout_s: f64, realtime: bool) -> Re
         "lockstep"
     };
     println!("sim-server: `{task}` on link `{link}` ({mode})");
-    let mut task_block =
-        |hal: &SimHal, values: &mut [f32; 16]| match obs.write(hal.world(), &mut values[..dim]) {
-            Ok(()) => dim as u32,
-            Err(_) => 0,
-        };
+    let mut task_block = |hal: &SimHal<TaskTracker>, values: &mut [f32; 16]| match hal
+        .observer()
+        .write_block(&mut values[..dim])
+    {
+        Ok(()) => dim as u32,
+        Err(_) => 0,
+    };
     if realtime {
         let n = hal::shm::serve_realtime(
             &mut hal,
@@ -397,7 +435,9 @@ fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>) ->
         .parse()
         .map_err(|e| anyhow::anyhow!("{}: {e}", log_path.display()))?;
     let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
-    let mut ctl = Controller::new(controller_config(task, meta.tau_s, reference.as_ref()));
+    let mut cfg = controller_config(task, meta.tau_s, reference.as_ref());
+    cfg.tilt_rule = policy.metadata().tilt_rule;
+    let mut ctl = Controller::new(cfg);
     let layout = *ctl.layout();
     let mut rec = TickRecord::default();
     let zeros = [0f32; g1_model::contract::MAX_TASK_DIM];

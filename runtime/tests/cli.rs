@@ -68,7 +68,13 @@ fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(String::from_utf8_lossy(&out.stdout).contains("60 records"));
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(stdout.contains("60 records"), "{stdout}");
+        assert!(
+            stdout.contains("tilt rule absolute (from the policy file)"),
+            "{stdout}"
+        );
+        assert!(stdout.contains("task: box-jump (success no"), "{stdout}");
     }
     let a = std::fs::read(&logs[0]).expect("log");
     assert!(

@@ -8,6 +8,7 @@ use g1_model::{LEFT_FOOT, LEFT_PALM, NUM_JOINTS, RIGHT_FOOT, RIGHT_PALM};
 use g1_sim::{G1Sim, RobotState, world_rng};
 use policy_export::{OnnxPolicy, PolicyConfig, SessionOptions, onnx};
 use rand::Rng;
+use task::TaskTracker;
 use tch::{Kind, Tensor};
 use trainer::policy::Policy;
 
@@ -42,27 +43,26 @@ fn random_observations(n: usize, dim: usize, seed: u64) -> Vec<f32> {
 }
 
 /// Observations of the G1 in the football scene under random PD targets, built through the
-/// shared contract, with a reference that drifts from the robot and a release time τ that is
-/// passed in about half of them (masked reference blocks).
+/// shared contract and the task layer (the runtime's and the trainer's task block), with a
+/// reference that drifts from the robot and a release time τ that is passed in about half of
+/// them (masked reference blocks).
 fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
-    let sim =
-        G1Sim::from_scene(&Scene::default_for(TASK), &RobotOptions::default()).expect("scene");
+    let scene = Scene::default_for(TASK);
+    let sim = G1Sim::from_scene(&scene, &RobotOptions::default()).expect("scene");
     let model = sim.model().clone();
     let sites = [LEFT_PALM, RIGHT_PALM, LEFT_FOOT, RIGHT_FOOT]
         .map(|s| model.site_id(s.name).expect("site"));
-    let (ball, goal) = (
-        model.body_id("ball").expect("ball"),
-        model.site_id("goal_center").expect("goal"),
-    );
     let layout = Layout::new(TASK);
     let mut rng = world_rng(seed, 2);
     let state = RobotState::at_rest(&DEFAULT_STANDING);
     let mut world = sim.world(&state).expect("world");
+    let mut tracker = TaskTracker::new(&scene, &model, None).expect("tracker");
     let mut prev_action = [0f32; NUM_JOINTS];
     let mut out = vec![0f32; n * layout.obs_dim()];
     for (i, obs) in out.chunks_exact_mut(layout.obs_dim()).enumerate() {
         if i % 60 == 0 {
             world.reset(&state).expect("reset");
+            tracker.reset(&world).expect("tracker reset");
         }
         let mut action = [0f32; NUM_JOINTS];
         for a in &mut action {
@@ -71,39 +71,22 @@ fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
         let mut q = [0.0; NUM_JOINTS];
         contract::action_to_targets(&action, &mut q).expect("targets");
         world.set_command(&g1_model::motor::stand_hold(&q));
-        world.step(g1_model::DECIMATION).expect("step");
+        world
+            .step_observed(g1_model::DECIMATION, &mut tracker)
+            .expect("step");
         let s = world.state();
         let d = world.data();
         let p = s.proprio(prev_action);
         contract::write_proprio(&p, obs).expect("proprio");
-        // Task block: ball position and velocity, goal centre (heading frame), contact flag.
-        let rel = |x: [f64; 3]| {
-            contract::world_to_heading(
-                &s.pelvis_quat_wxyz,
-                &[
-                    x[0] - s.pelvis_in_world_m[0],
-                    x[1] - s.pelvis_in_world_m[1],
-                    x[2] - s.pelvis_in_world_m[2],
-                ],
-            )
-        };
-        let ball_pos = rel(d.body_pos_in_world(ball).expect("ball"));
-        let qv = d.qvel();
-        let ball_vel = contract::world_to_heading(&s.pelvis_quat_wxyz, &[qv[35], qv[36], qv[37]]);
-        let goal_pos = rel(d.site_pos_in_world(goal).expect("goal"));
-        let task: Vec<f32> = ball_pos
-            .iter()
-            .chain(&ball_vel)
-            .chain(&goal_pos)
-            .map(|&x| x as f32)
-            .chain([0.0])
-            .collect();
         let t0 = layout.task_offset();
-        obs[t0..t0 + layout.task_dim()].copy_from_slice(&task);
+        tracker
+            .write_block(&mut obs[t0..t0 + layout.task_dim()])
+            .expect("task block");
         // Reference: the current end effectors displaced a little, τ in [1, 3] s, t in [0, 4] s.
         let ee = sites.map(|site| d.site_pos_in_world(site).expect("site"));
         let robot = ReferenceTargets {
             root_in_world_m: s.pelvis_in_world_m,
+            root_quat_wxyz: s.pelvis_quat_wxyz,
             hands_feet_in_world_m: ee,
         };
         let mut reference = robot;
@@ -126,6 +109,50 @@ fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
         )
         .expect("reference");
         prev_action = action;
+    }
+    out
+}
+
+/// The same observations with the clock set around a PoNR window's edges: for each row,
+/// t = τmin − one control period, τmin, τmax − one period and τmax, with τ = τmin and τmax
+/// (rows at t ≥ τ are masked).
+fn window_edge_observations(base: &[f32], window: (f64, f64)) -> Vec<f32> {
+    let layout = Layout::new(TASK);
+    let d = layout.obs_dim();
+    let r0 = layout.reference_offset();
+    let dt = g1_model::CONTROL_DT_S;
+    let mut out = Vec::new();
+    for (k, row) in base.chunks_exact(d).enumerate().take(64) {
+        let tau_s = if k % 2 == 0 { window.0 } else { window.1 };
+        for t_s in [tau_s - dt, tau_s, tau_s + dt] {
+            let mut obs = row.to_vec();
+            let robot = ReferenceTargets {
+                root_in_world_m: [0.0, 0.0, 0.78],
+                root_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
+                hands_feet_in_world_m: [
+                    [0.1, 0.2, 0.9],
+                    [0.1, -0.2, 0.9],
+                    [0.0, 0.1, 0.0],
+                    [0.0, -0.1, 0.0],
+                ],
+            };
+            let mut reference = robot;
+            reference.root_in_world_m[0] += 0.05 * (k % 5) as f64;
+            let clock = ReferenceClock {
+                t_s,
+                tau_s,
+                duration_s: 4.0,
+            };
+            contract::write_reference(
+                &clock,
+                &reference,
+                &[1.0, 0.0, 0.0, 0.0],
+                &robot,
+                &mut obs[r0..],
+            )
+            .expect("reference");
+            out.extend(obs);
+        }
     }
     out
 }
@@ -309,10 +336,10 @@ fn bad_policy_files_are_refused_with_a_clear_message() {
     let mut meta = policy_export::PolicyMetadata::for_task(TASK, None, None);
     meta.layout_version = contract::LAYOUT_VERSION + 1;
     let bytes = onnx::to_bytes(&onnx::build(&ckpt, &meta).expect("build")).expect("encode");
-    let e = refuse(&bytes, "v2.onnx");
+    let e = refuse(&bytes, "v3.onnx");
     assert!(
-        e.contains("v2.onnx")
-            && e.contains("observation layout version differs: file has 2, this build expects 1"),
+        e.contains("v3.onnx")
+            && e.contains("observation layout version differs: file has 3, this build expects 2"),
         "{e}"
     );
 
@@ -356,7 +383,126 @@ fn observation_buffer_sizes_are_checked() {
         .expect_err("short obs");
     assert!(
         e.to_string()
-            .contains("observation has 127 values, the policy needs 128"),
+            .contains("observation has 132 values, the policy needs 133"),
         "{e}"
     );
+}
+
+fn masked(layout: &Layout, row: &[f32]) -> bool {
+    row[layout.reference_offset()] == 0.0
+}
+
+#[test]
+fn a_masked_reference_block_reaches_the_network_as_exact_zeros_in_tch_and_onnx_runtime() {
+    let policy = fresh_policy(14);
+    let ckpt = policy.to_checkpoint().expect("checkpoint");
+    let layout = Layout::new(TASK);
+    let d = layout.obs_dim();
+    let r0 = layout.reference_offset();
+    let obs = realistic_observations(300, 15);
+    let n = obs.len() / d;
+    let x = Tensor::from_slice(&obs).view([n as i64, d as i64]);
+    let tch_input = Vec::<f32>::try_from(tch::no_grad(|| policy.network_input(&x)).flatten(0, -1))
+        .expect("to vec");
+    // The statistics are not trivial: without the mask a zero row would not normalise to zero.
+    let (mean, inv_std) = ckpt.normaliser_f32();
+    assert!((r0..d).any(|k| (0.0 - mean[k]) * inv_std[k] != 0.0));
+    let mut masked_rows = 0;
+    let mut worst = 0f32;
+    for (row, tch_row) in obs.chunks_exact(d).zip(tch_input.chunks_exact(d)) {
+        let ort_row = policy_export::load::network_input(&ckpt, row).expect("input stage");
+        let mut plain = vec![0f32; d];
+        for k in 0..d {
+            plain[k] = ((row[k] - mean[k]) * inv_std[k]).clamp(-5.0, 5.0);
+        }
+        contract::apply_reference_mask(&layout, row, &mut plain).expect("mask");
+        for k in 0..d {
+            worst = worst
+                .max((ort_row[k] - tch_row[k]).abs())
+                .max((plain[k] - tch_row[k]).abs());
+        }
+        if masked(&layout, row) {
+            masked_rows += 1;
+            assert!(
+                tch_row[r0..].iter().all(|&v| v == 0.0),
+                "tch: {:?}",
+                &tch_row[r0..]
+            );
+            assert!(
+                ort_row[r0..].iter().all(|&v| v == 0.0),
+                "ORT: {:?}",
+                &ort_row[r0..]
+            );
+        } else {
+            assert!(tch_row[r0..].iter().any(|&v| v != 0.0));
+        }
+    }
+    eprintln!("network input: max |ORT − tch| {worst:e} over {n} rows ({masked_rows} masked)");
+    assert!(
+        masked_rows > 50 && masked_rows < n - 50,
+        "{masked_rows} masked of {n}"
+    );
+    assert!(worst < 1e-6, "input stage differs by {worst}");
+
+    // Whatever the normaliser holds for the reference columns, a masked row's action is the
+    // same bit for bit in ONNX Runtime; an unmasked row's is not.
+    let mut shifted = ckpt.clone();
+    for k in r0..d {
+        shifted.obs_mean[k] += 3.0;
+        shifted.obs_var[k] *= 9.0;
+    }
+    let load = |c: &policy_export::Checkpoint| {
+        OnnxPolicy::from_bytes(
+            &onnx::export(c).expect("export"),
+            "p.onnx",
+            SessionOptions::default(),
+        )
+        .expect("load")
+    };
+    let (mut a, mut b) = (load(&ckpt), load(&shifted));
+    let (mut out_a, mut out_b) = ([0f32; NUM_JOINTS], [0f32; NUM_JOINTS]);
+    let (mut same, mut differ) = (0, 0);
+    for row in obs.chunks_exact(d) {
+        a.infer(row, &mut out_a).expect("infer");
+        b.infer(row, &mut out_b).expect("infer");
+        let identical = out_a
+            .iter()
+            .zip(&out_b)
+            .all(|(x, y)| x.to_bits() == y.to_bits());
+        if masked(&layout, row) {
+            assert!(
+                identical,
+                "a masked row depends on the reference statistics"
+            );
+            same += 1;
+        } else if !identical {
+            differ += 1;
+        }
+    }
+    assert!(
+        same > 0 && differ > 0,
+        "{same} masked rows identical, {differ} unmasked differ"
+    );
+}
+
+#[test]
+fn onnx_matches_tch_at_the_edges_of_the_release_window() {
+    let policy = fresh_policy(16);
+    let mut onnx = load_exported(&policy);
+    let layout = Layout::new(TASK);
+    let base = realistic_observations(64, 17);
+    // The bundled football spec's window.
+    let spec = task::TaskSpec::bundled(TASK).expect("spec");
+    let window = (spec.ponr_window_s[0], spec.ponr_window_s[1]);
+    let obs = window_edge_observations(&base, window);
+    let d = layout.obs_dim();
+    let masked_rows = obs.chunks_exact(d).filter(|r| masked(&layout, r)).count();
+    assert_eq!(
+        masked_rows,
+        2 * obs.len() / d / 3,
+        "t = τ and τ + dt are masked, τ − dt is not"
+    );
+    let e = max_parity_error(&policy, &mut onnx, &obs);
+    eprintln!("max |onnx − tch| at the window's edges {window:?}: {e:e}");
+    assert!(e < TOL, "{e}");
 }

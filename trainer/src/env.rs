@@ -13,18 +13,37 @@
 //! end-effector error (terminations), or at the end of the reference (a time-out, which PPO
 //! bootstraps). Resets are by reference-state init — a frame drawn uniformly from the usable
 //! prefix, the robot put in that frame's pose and velocity — or at the first frame only.
+//!
+//! **Release time τ per episode** ([`ReleaseTime`]): never (the reference is followed to its
+//! end), fixed, or drawn uniformly from a window at each episode's start from the world's own
+//! seeded stream, as the method does during tracking and unified training. From τ on the
+//! reference block of the observation is masked, and the episode lasts until
+//! `τ + after_release_s` (tracking: a short post-release window, so the network and its
+//! normaliser see masked rows; task stages: completion time + the task's success hold), which
+//! may run past the reference's end (the reference then holds its last frame).
+//! Reference-relative terminations (pelvis below the reference, tracking loss) apply only
+//! before τ; the tilt test follows [`TiltRule`] (absolute for upright tasks; relative to the
+//! reference, and off after τ, for the backflip and the handstand); the task layer's fall
+//! (a trunk collider on the ground, the pelvis within 0.3 m of the support) applies always.
+//!
+//! **Task layer**: each world has a [`task::TaskTracker`] observing every physics step (latches,
+//! hold timers, contacts), which writes the task block and, given a reward candidate, its
+//! terms (averaged over the control period) and the task reward; episodes report success by
+//! Table IV's criteria.
 
 use g1_model::NUM_JOINTS;
 use g1_model::contract::ACTION_DIM;
-use g1_model::contract::{self, Layout, ReferenceClock, ReferenceTargets, action_to_targets};
+use g1_model::contract::{
+    self, Layout, ReferenceClock, ReferenceTargets, TiltRule, action_to_targets,
+};
 use g1_model::kinematics::{Frame, hands_feet};
 use g1_model::mjcf::{RobotOptions, Scene, Task};
-use g1_sim::task_obs::TaskObserver;
 use g1_sim::{BatchSim, G1Sim, RobotState, World};
 use motion::Reference;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use task::{Candidate, TaskState, TaskTracker};
 
 /// Names of the tracking terms, in reward order.
 pub const TERMS: [&str; 4] = ["pose", "velocity", "end_effector", "root"];
@@ -39,6 +58,101 @@ pub enum ResetMode {
     FirstFrame,
 }
 
+/// When the reference is released (τ), per episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case", tag = "mode")]
+pub enum ReleaseTime {
+    /// Never: the reference is followed to its end (τ is observed as the duration + 1 s).
+    #[default]
+    Never,
+    /// The same τ every episode, s.
+    Fixed {
+        /// τ, s.
+        tau_s: f64,
+    },
+    /// τ drawn uniformly from [min, max] at each episode's start (the PoNR window).
+    Uniform {
+        /// τmin, s.
+        min_s: f64,
+        /// τmax, s.
+        max_s: f64,
+    },
+}
+
+impl ReleaseTime {
+    /// Parse `never`, `fixed:S` or `uniform:MIN,MAX`.
+    pub fn parse(s: &str) -> std::result::Result<ReleaseTime, String> {
+        let num = |t: &str| {
+            t.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| format!("`{t}` is not a time in seconds"))
+        };
+        match s.split_once(':') {
+            None if s == "never" => Ok(ReleaseTime::Never),
+            Some(("fixed", t)) => Ok(ReleaseTime::Fixed { tau_s: num(t)? }),
+            Some(("uniform", w)) => {
+                let (a, b) = w
+                    .split_once(',')
+                    .ok_or_else(|| format!("`{s}`: expected uniform:MIN,MAX"))?;
+                let (min_s, max_s) = (num(a)?, num(b)?);
+                if min_s > max_s {
+                    return Err(format!("`{s}`: MIN exceeds MAX"));
+                }
+                Ok(ReleaseTime::Uniform { min_s, max_s })
+            }
+            _ => Err(format!(
+                "`{s}`: expected never, fixed:SECONDS or uniform:MIN,MAX"
+            )),
+        }
+    }
+
+    /// The latest τ it can produce (`None`: never).
+    pub fn latest_s(&self) -> Option<f64> {
+        match *self {
+            ReleaseTime::Never => None,
+            ReleaseTime::Fixed { tau_s } => Some(tau_s),
+            ReleaseTime::Uniform { max_s, .. } => Some(max_s),
+        }
+    }
+}
+
+/// The post-release window of the tracking stages, s: long enough (15 control steps) that the
+/// masked regime is a real part of every episode — the network and its normaliser see
+/// `ref_active = 0` rows, and the reference-free continuation is learned from momentum — and
+/// short enough that the tracker is not taught the failure that follows τ in the human video.
+pub const TRACK_POST_RELEASE_S: f64 = 0.5;
+
+fn default_after_release_s() -> f64 {
+    TRACK_POST_RELEASE_S
+}
+
+/// Serde for an optional [`TiltRule`] by its name.
+mod tilt_serde {
+    use g1_model::contract::TiltRule;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(r: &Option<TiltRule>, s: S) -> Result<S::Ok, S::Error> {
+        match r {
+            Some(r) => s.serialize_some(r.name()),
+            None => s.serialize_none(),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<TiltRule>, D::Error> {
+        let name: Option<String> = Option::deserialize(d)?;
+        name.map(|n| {
+            TiltRule::parse(&n).ok_or_else(|| {
+                serde::de::Error::custom(format!(
+                    "unknown tilt rule `{n}` (expected absolute or follow-reference)"
+                ))
+            })
+        })
+        .transpose()
+    }
+}
+
 /// Tracking reward and episode settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrackingConfig {
@@ -48,18 +162,27 @@ pub struct TrackingConfig {
     pub sensitivities: [f64; 4],
     /// Resets.
     pub reset: ResetMode,
-    /// Fraction of the reference a reference-state init may start in (the usable prefix).
+    /// Fraction of the usable prefix (the reference up to τ) a reference-state init may start
+    /// in.
     pub rsi_prefix: f64,
-    /// A fall: pelvis uprightness below this.
+    /// A fall: pelvis uprightness below this (or, under [`TiltRule::FollowReference`], the
+    /// cosine of the tilt from the reference's).
     pub fall_uprightness: f64,
-    /// A fall: pelvis this far below the reference pelvis, m.
+    /// A fall: pelvis this far below the reference pelvis, m (before τ only).
     pub fall_height_m: f64,
-    /// Terminate when the pelvis is this far from the reference pelvis, m.
+    /// Terminate when the pelvis is this far from the reference pelvis, m (before τ only).
     pub max_root_error_m: f64,
-    /// Terminate when the mean end-effector error exceeds this, m.
+    /// Terminate when the mean end-effector error exceeds this, m (before τ only).
     pub max_end_effector_error_m: f64,
-    /// Release time τ, s (`None`: the reference's duration, i.e. tracked to the end).
-    pub tau_s: Option<f64>,
+    /// The release time per episode.
+    #[serde(default)]
+    pub release: ReleaseTime,
+    /// Episode time after τ, s (see the module docs).
+    #[serde(default = "default_after_release_s")]
+    pub after_release_s: f64,
+    /// The tilt test (`None`: the task's, [`TiltRule::for_task`]).
+    #[serde(default, with = "tilt_serde")]
+    pub tilt_rule: Option<TiltRule>,
     /// Half-width of the uniform joint-angle noise added at each reset, rad.
     pub reset_noise_rad: f64,
 }
@@ -75,9 +198,66 @@ impl Default for TrackingConfig {
             fall_height_m: 0.3,
             max_root_error_m: 0.5,
             max_end_effector_error_m: 0.4,
-            tau_s: None,
+            release: ReleaseTime::Never,
+            after_release_s: TRACK_POST_RELEASE_S,
+            tilt_rule: None,
             reset_noise_rad: 0.02,
         }
+    }
+}
+
+impl TrackingConfig {
+    /// Check the settings against a reference of `duration_s`; the error names the field.
+    pub fn validate(&self, duration_s: f64) -> std::result::Result<(), String> {
+        let finite_pos = |name: &str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("tracking.{name} must be positive, got {x}"))
+            }
+        };
+        // (Non-finite sensitivities are caught by name when the reward is first computed.)
+        for (m, w) in self.weights.iter().enumerate() {
+            if !(w.is_finite() && *w >= 0.0) {
+                return Err(format!(
+                    "tracking.weights[{m}] ({}) must be ≥ 0, got {w}",
+                    TERMS[m]
+                ));
+            }
+        }
+        if self.weights.iter().sum::<f64>() <= 0.0 {
+            return Err("tracking.weights: at least one must be positive".into());
+        }
+        if !(self.rsi_prefix.is_finite() && (0.0..=1.0).contains(&self.rsi_prefix)) {
+            return Err(format!(
+                "tracking.rsi_prefix must lie in [0, 1], got {}",
+                self.rsi_prefix
+            ));
+        }
+        finite_pos("after_release_s", self.after_release_s)?;
+        match self.release {
+            ReleaseTime::Never => {}
+            ReleaseTime::Fixed { tau_s } => {
+                if !(tau_s.is_finite() && tau_s > 0.0) {
+                    return Err(format!("tracking.release: τ {tau_s} must be positive"));
+                }
+            }
+            ReleaseTime::Uniform { min_s, max_s } => {
+                if !(min_s.is_finite() && max_s.is_finite() && 0.0 < min_s && min_s <= max_s) {
+                    return Err(format!(
+                        "tracking.release: [{min_s}, {max_s}] is not a window 0 < min ≤ max"
+                    ));
+                }
+            }
+        }
+        if let Some(latest) = self.release.latest_s()
+            && latest > duration_s + 1e-9
+        {
+            return Err(format!(
+                "tracking.release: τ up to {latest} s lies outside the reference ({duration_s:.3} s)"
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -110,14 +290,24 @@ pub struct EpisodeState {
     pub start_t_s: f64,
     /// Control steps taken in this episode.
     pub steps: u64,
+    /// The release time drawn for this episode, s (`None`: never released).
+    #[serde(default)]
+    pub tau_s: Option<f64>,
     /// The previous action.
     pub prev_action: Vec<f32>,
     /// Undiscounted return so far.
     pub ret: f64,
     /// Sums of the tracking terms' rewards so far.
     pub term_sums: [f64; 4],
-    /// The task observer's latch.
-    pub latched: bool,
+    /// Undiscounted task reward so far.
+    #[serde(default)]
+    pub task_ret: f64,
+    /// Sums of the task terms' mean values so far.
+    #[serde(default)]
+    pub task_term_sums: Vec<f64>,
+    /// The task layer's state.
+    #[serde(default)]
+    pub task: TaskState,
     /// Position of the reset generator (ChaCha8 word position).
     pub rng_word_pos: u128,
 }
@@ -126,7 +316,7 @@ pub struct EpisodeState {
 pub type SavedEnv = (Vec<Vec<f64>>, Vec<EpisodeState>, Vec<Vec<f32>>);
 
 /// A finished episode.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Episode {
     /// Control steps.
     pub steps: u64,
@@ -138,16 +328,28 @@ pub struct Episode {
     pub terminated: bool,
     /// Episode time at the end, s.
     pub end_t_s: f64,
+    /// The release time, s (`None`: never).
+    pub tau_s: Option<f64>,
+    /// Succeeded by the task's Table IV criterion.
+    pub succeeded: bool,
+    /// Undiscounted task reward.
+    pub task_ret: f64,
+    /// Mean value of each task term per control step.
+    pub task_term_means: Vec<f64>,
+    /// The task state at the end.
+    pub task: TaskState,
 }
 
 struct Slot {
     ep: EpisodeState,
     rng: ChaCha8Rng,
-    observer: TaskObserver,
+    tracker: TaskTracker,
     obs: Vec<f32>,
     final_obs: Vec<f32>,
     action: [f32; ACTION_DIM],
     reward: f32,
+    task_reward: f32,
+    task_terms: Vec<f64>,
     errors: [f64; 4],
     terms: [f64; 4],
     terminated: bool,
@@ -159,19 +361,17 @@ struct Slot {
 /// The batched tracking environment.
 pub struct TrackingEnv {
     batch: BatchSim,
-    reference: Reference,
-    layout: Layout,
-    cfg: TrackingConfig,
+    sh: Shared,
     seed: u64,
     slots: Vec<Slot>,
-    task_dim: usize,
+    term_names: Vec<String>,
 }
 
 impl std::fmt::Debug for TrackingEnv {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TrackingEnv")
             .field("envs", &self.slots.len())
-            .field("layout", &self.layout)
+            .field("layout", &self.sh.layout)
             .finish()
     }
 }
@@ -192,6 +392,10 @@ pub struct StepOut {
     pub errors: Vec<[f64; 4]>,
     /// Each term's reward exp(−k·e), per environment.
     pub terms: Vec<[f64; 4]>,
+    /// Task rewards of the control period (0 without a candidate), per environment.
+    pub task_rewards: Vec<f32>,
+    /// Task terms' mean values over the control period, row-major `[N, terms]`.
+    pub task_terms: Vec<f64>,
     /// Episodes that ended in this step.
     pub episodes: Vec<Episode>,
     /// Time spent in `mj_step` with the motor PD, summed over the worlds (thread-seconds).
@@ -201,6 +405,7 @@ pub struct StepOut {
 fn robot_targets(s: &RobotState) -> ReferenceTargets {
     ReferenceTargets {
         root_in_world_m: s.pelvis_in_world_m,
+        root_quat_wxyz: s.pelvis_quat_wxyz,
         hands_feet_in_world_m: hands_feet(
             &Frame {
                 pos_m: s.pelvis_in_world_m,
@@ -215,6 +420,7 @@ fn reference_targets(f: &motion::RefFrame) -> ReferenceTargets {
     // TRACKED_BODIES: pelvis, torso, left palm, right palm, left foot, right foot.
     ReferenceTargets {
         root_in_world_m: f.pelvis_in_world_m,
+        root_quat_wxyz: f.pelvis_quat_wxyz,
         hands_feet_in_world_m: [
             f.bodies_in_world_m[2],
             f.bodies_in_world_m[3],
@@ -280,17 +486,20 @@ impl TrackingEnv {
             &Scene::default_for(task),
             reference,
             cfg,
+            None,
             n_envs,
             threads,
             seed,
         )
     }
 
-    /// As [`TrackingEnv::new`] in a given scene.
+    /// As [`TrackingEnv::new`] in a given scene, evaluating the task reward `reward` (a spec's
+    /// candidate) if given.
     pub fn with_scene(
         scene: &Scene,
         reference: Reference,
         cfg: TrackingConfig,
+        reward: Option<Candidate>,
         n_envs: usize,
         threads: usize,
         seed: u64,
@@ -301,29 +510,41 @@ impl TrackingEnv {
                 reference.source
             )));
         }
+        cfg.validate(reference.duration_s())
+            .map_err(|e| EnvError::Invalid(format!("{}: {e}", reference.source)))?;
         let sim = G1Sim::from_scene(scene, &RobotOptions::default())?;
         let task = scene.task();
         let layout = Layout::new(task);
         let first = reset_state(&reference, 0.0);
         let batch = BatchSim::new(&sim, n_envs, threads, &first)?;
+        let term_names: Vec<String> = reward
+            .as_ref()
+            .map(|c| c.terms.iter().map(|t| t.name.clone()).collect())
+            .unwrap_or_default();
+        let k = term_names.len();
         let slots = (0..n_envs)
             .map(|i| {
                 Ok(Slot {
                     ep: EpisodeState {
                         start_t_s: 0.0,
                         steps: 0,
+                        tau_s: None,
                         prev_action: vec![0.0; ACTION_DIM],
                         ret: 0.0,
                         term_sums: [0.0; 4],
-                        latched: false,
+                        task_ret: 0.0,
+                        task_term_sums: vec![0.0; k],
+                        task: TaskState::default(),
                         rng_word_pos: 0,
                     },
                     rng: g1_sim::world_rng(seed, i),
-                    observer: TaskObserver::new(task, sim.model())?,
+                    tracker: TaskTracker::new(scene, sim.model(), reward.clone())?,
                     obs: vec![0.0; layout.obs_dim()],
                     final_obs: vec![0.0; layout.obs_dim()],
                     action: [0.0; ACTION_DIM],
                     reward: 0.0,
+                    task_reward: 0.0,
+                    task_terms: vec![0.0; k],
                     errors: [0.0; 4],
                     terms: [0.0; 4],
                     terminated: false,
@@ -335,18 +556,32 @@ impl TrackingEnv {
             .collect::<Result<Vec<_>>>()?;
         Ok(TrackingEnv {
             batch,
-            reference,
-            task_dim: layout.task_dim(),
-            layout,
-            cfg,
+            sh: Shared {
+                reference,
+                task_dim: layout.task_dim(),
+                layout,
+                tilt: cfg.tilt_rule.unwrap_or(TiltRule::for_task(task)),
+                cfg,
+            },
             seed,
             slots,
+            term_names,
         })
+    }
+
+    /// Names of the task reward's terms (empty without a candidate), in column order.
+    pub fn task_term_names(&self) -> &[String] {
+        &self.term_names
+    }
+
+    /// The tilt rule in force.
+    pub fn tilt_rule(&self) -> TiltRule {
+        self.sh.tilt
     }
 
     /// Observation size.
     pub fn obs_dim(&self) -> usize {
-        self.layout.obs_dim()
+        self.sh.layout.obs_dim()
     }
 
     /// Number of environments.
@@ -361,17 +596,17 @@ impl TrackingEnv {
 
     /// The reference followed.
     pub fn reference(&self) -> &Reference {
-        &self.reference
+        &self.sh.reference
     }
 
     /// The settings.
     pub fn config(&self) -> &TrackingConfig {
-        &self.cfg
+        &self.sh.cfg
     }
 
     /// Change the reset mode (the fine-tuning stage resets at the first frame only).
     pub fn set_reset_mode(&mut self, reset: ResetMode) {
-        self.cfg.reset = reset;
+        self.sh.cfg.reset = reset;
     }
 
     /// Current observations, row-major `[N, obs_dim]`, into `out`.
@@ -389,12 +624,11 @@ impl TrackingEnv {
 
     /// Reset every environment (a new episode each, by the reset mode).
     pub fn reset_all(&mut self) -> Result<()> {
-        let (reference, cfg, layout, task_dim) =
-            (&self.reference, &self.cfg, &self.layout, self.task_dim);
+        let sh = &self.sh;
         self.batch
             .for_each_with(&mut self.slots, |i, w, slot| {
-                begin_episode(w, slot, reference, cfg)?;
-                observe(w, slot, reference, cfg, layout, task_dim, false).map_err(|e| in_env(e, i))
+                begin_episode(w, slot, sh)?;
+                observe(w, slot, sh, false).map_err(|e| in_env(e, i))
             })
             .map_err(batch_error)
     }
@@ -412,14 +646,12 @@ impl TrackingEnv {
         for (slot, a) in self.slots.iter_mut().zip(actions.chunks_exact(ACTION_DIM)) {
             slot.action.copy_from_slice(a);
         }
-        let (reference, cfg, layout, task_dim) =
-            (&self.reference, &self.cfg, &self.layout, self.task_dim);
+        let sh = &self.sh;
         self.batch
-            .for_each_with(&mut self.slots, |i, w, slot| {
-                step_one(i, w, slot, reference, cfg, layout, task_dim)
-            })
+            .for_each_with(&mut self.slots, |i, w, slot| step_one(i, w, slot, sh))
             .map_err(batch_error)?;
-        let d = self.layout.obs_dim();
+        let d = self.sh.layout.obs_dim();
+        let k = self.term_names.len();
         let mut out = StepOut {
             rewards: Vec::with_capacity(n),
             terminated: Vec::with_capacity(n),
@@ -427,6 +659,8 @@ impl TrackingEnv {
             final_obs: vec![0.0; n * d],
             errors: Vec::with_capacity(n),
             terms: Vec::with_capacity(n),
+            task_rewards: Vec::with_capacity(n),
+            task_terms: Vec::with_capacity(n * k),
             episodes: Vec::new(),
             physics_thread_s: 0.0,
         };
@@ -437,6 +671,8 @@ impl TrackingEnv {
             out.truncated.push(s.truncated);
             out.errors.push(s.errors);
             out.terms.push(s.terms);
+            out.task_rewards.push(s.task_reward);
+            out.task_terms.extend_from_slice(&s.task_terms);
             if s.terminated || s.truncated {
                 out.final_obs[i * d..(i + 1) * d].copy_from_slice(&s.final_obs);
             }
@@ -448,7 +684,7 @@ impl TrackingEnv {
     }
 
     /// Everything needed to continue exactly from here: per env the physics state and the
-    /// episode state.
+    /// episode state (with its release time and task state).
     pub fn save_state(&self) -> Result<SavedEnv> {
         let physics = self
             .batch
@@ -460,7 +696,7 @@ impl TrackingEnv {
             .slots
             .iter()
             .map(|s| EpisodeState {
-                latched: s.observer.latched(),
+                task: s.tracker.state().clone(),
                 rng_word_pos: s.rng.get_word_pos(),
                 ..s.ep.clone()
             })
@@ -485,6 +721,7 @@ impl TrackingEnv {
                 obs.len()
             )));
         }
+        let k = self.term_names.len();
         for (i, (w, s)) in self
             .batch
             .worlds_mut()
@@ -494,7 +731,13 @@ impl TrackingEnv {
         {
             w.restore_physics(&physics[i])?;
             s.ep = episodes[i].clone();
-            s.observer.set_latched(episodes[i].latched);
+            if s.ep.task_term_sums.len() != k {
+                return Err(EnvError::Invalid(format!(
+                    "saved episode of env {i} has {} task terms, this run has {k}",
+                    s.ep.task_term_sums.len()
+                )));
+            }
+            s.tracker.restore(episodes[i].task.clone(), w)?;
             s.rng = g1_sim::world_rng(self.seed, i);
             s.rng.set_word_pos(episodes[i].rng_word_pos);
             if obs[i].len() != s.obs.len() {
@@ -514,16 +757,34 @@ impl TrackingEnv {
         self.batch.world_mut(i)
     }
 
+    /// The task layer of environment `i` (its state and latest sample).
+    pub fn tracker(&self, i: usize) -> Option<&TaskTracker> {
+        self.slots.get(i).map(|s| &s.tracker)
+    }
+
+    /// The release time of environment `i`'s current episode.
+    pub fn tau_s(&self, i: usize) -> Option<f64> {
+        self.slots.get(i).and_then(|s| s.ep.tau_s)
+    }
+
     /// Re-observe every environment at its current state (after outside changes).
     pub fn reobserve(&mut self) -> Result<()> {
-        let (reference, cfg, layout, task_dim) =
-            (&self.reference, &self.cfg, &self.layout, self.task_dim);
+        let sh = &self.sh;
         self.batch
             .for_each_with(&mut self.slots, |i, w, slot| {
-                observe(w, slot, reference, cfg, layout, task_dim, false).map_err(|e| in_env(e, i))
+                observe(w, slot, sh, false).map_err(|e| in_env(e, i))
             })
             .map_err(batch_error)
     }
+}
+
+/// What every world's step reads (shared, read-only).
+struct Shared {
+    reference: Reference,
+    cfg: TrackingConfig,
+    layout: Layout,
+    task_dim: usize,
+    tilt: TiltRule,
 }
 
 /// The robot state of a reference frame at time `t_s` (pose and velocities).
@@ -557,18 +818,40 @@ fn episode_t(slot: &Slot) -> f64 {
     slot.ep.start_t_s + slot.ep.steps as f64 * g1_model::CONTROL_DT_S
 }
 
-fn begin_episode(
-    w: &mut World,
-    slot: &mut Slot,
-    reference: &Reference,
-    cfg: &TrackingConfig,
-) -> Result<()> {
+/// The release time τ observed and masked by: the episode's, or (never released) the
+/// reference's duration + 1 s.
+fn tau_of(slot: &Slot, reference: &Reference) -> f64 {
+    slot.ep.tau_s.unwrap_or(reference.duration_s() + 1.0)
+}
+
+/// The episode's end: τ + the post-release time, or the reference's end if never released.
+fn horizon_of(slot: &Slot, sh: &Shared) -> f64 {
+    match slot.ep.tau_s {
+        Some(tau) => tau + sh.cfg.after_release_s,
+        None => sh.reference.duration_s(),
+    }
+}
+
+fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
+    let (reference, cfg) = (&sh.reference, &sh.cfg);
     let duration = reference.duration_s();
+    // τ first, from the world's own stream: the usable prefix of the reset depends on it.
+    slot.ep.tau_s = match cfg.release {
+        ReleaseTime::Never => None,
+        ReleaseTime::Fixed { tau_s } => Some(tau_s),
+        ReleaseTime::Uniform { min_s, max_s } => Some(if max_s > min_s {
+            slot.rng.random_range(min_s..=max_s)
+        } else {
+            min_s
+        }),
+    };
     let start_t_s = match cfg.reset {
         ResetMode::FirstFrame => 0.0,
         ResetMode::ReferenceStateInit => {
-            // Frames of the usable prefix from which at least one control step remains.
-            let last = ((cfg.rsi_prefix.clamp(0.0, 1.0) * duration - g1_model::CONTROL_DT_S)
+            // Frames of the usable prefix (up to τ) from which at least one control step
+            // remains before the release.
+            let prefix = slot.ep.tau_s.map_or(duration, |tau| tau.min(duration));
+            let last = ((cfg.rsi_prefix.clamp(0.0, 1.0) * prefix - g1_model::CONTROL_DT_S)
                 * reference.fps)
                 .floor()
                 .max(0.0) as u64;
@@ -580,46 +863,42 @@ fn begin_episode(
         *q = spec.clamp_q(*q + cfg.reset_noise_rad * slot.rng.random_range(-1.0..=1.0));
     }
     w.reset(&state)?;
-    slot.observer.reset();
+    slot.tracker.reset(w)?;
     slot.ep.start_t_s = start_t_s;
     slot.ep.steps = 0;
     slot.ep.prev_action.iter_mut().for_each(|a| *a = 0.0);
     slot.ep.ret = 0.0;
     slot.ep.term_sums = [0.0; 4];
+    slot.ep.task_ret = 0.0;
+    slot.ep.task_term_sums.iter_mut().for_each(|x| *x = 0.0);
     Ok(())
 }
 
-fn observe(
-    w: &World,
-    slot: &mut Slot,
-    reference: &Reference,
-    cfg: &TrackingConfig,
-    layout: &Layout,
-    task_dim: usize,
-    into_final: bool,
-) -> Result<()> {
+fn observe(w: &World, slot: &mut Slot, sh: &Shared, into_final: bool) -> Result<()> {
     let s = w.state();
     let mut task = [0f32; contract::MAX_TASK_DIM];
-    slot.observer.write(w, &mut task[..task_dim])?;
+    slot.tracker
+        .write_block(&mut task[..sh.task_dim])
+        .map_err(|e| EnvError::Invalid(e.to_string()))?;
     let t = episode_t(slot);
     let prev_action: [f32; ACTION_DIM] =
         core::array::from_fn(|i| slot.ep.prev_action.get(i).copied().unwrap_or(0.0));
     let p = s.proprio(prev_action);
     let clock = ReferenceClock {
         t_s: t,
-        tau_s: cfg.tau_s.unwrap_or(reference.duration_s() + 1.0),
-        duration_s: reference.duration_s(),
+        tau_s: tau_of(slot, &sh.reference),
+        duration_s: sh.reference.duration_s(),
     };
-    let reference_now = reference_targets(&reference.sample(t));
+    let reference_now = reference_targets(&sh.reference.sample(t));
     let out = if into_final {
         &mut slot.final_obs
     } else {
         &mut slot.obs
     };
     contract::write_observation(
-        layout,
+        &sh.layout,
         &p,
-        &task[..task_dim],
+        &task[..sh.task_dim],
         &clock,
         &reference_now,
         &robot_targets(&s),
@@ -631,15 +910,8 @@ fn observe(
     })
 }
 
-fn step_one(
-    i: usize,
-    w: &mut World,
-    slot: &mut Slot,
-    reference: &Reference,
-    cfg: &TrackingConfig,
-    layout: &Layout,
-    task_dim: usize,
-) -> Result<()> {
+fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
+    let (reference, cfg) = (&sh.reference, &sh.cfg);
     let with_env = |e: EnvError| in_env(e, i);
     let mut q_target = [0f64; NUM_JOINTS];
     action_to_targets(&slot.action, &mut q_target).map_err(|e| EnvError::NonFinite {
@@ -648,7 +920,7 @@ fn step_one(
     })?;
     w.set_command(&g1_model::motor::hold(&q_target));
     let tick = std::time::Instant::now();
-    w.step(g1_model::DECIMATION)?;
+    w.step_observed(g1_model::DECIMATION, &mut slot.tracker)?;
     slot.physics_s = tick.elapsed().as_secs_f64();
     slot.ep.steps += 1;
     slot.ep.prev_action.copy_from_slice(&slot.action);
@@ -663,35 +935,62 @@ fn step_one(
             env: i,
         });
     }
+    let period = slot.tracker.take_period(&mut slot.task_terms);
+    if !period.reward.is_finite() {
+        return Err(EnvError::NonFinite {
+            what: "task reward".into(),
+            env: i,
+        });
+    }
     slot.errors = errors;
     slot.terms = terms;
     slot.reward = reward as f32;
+    slot.task_reward = period.reward as f32;
     slot.ep.ret += reward;
+    slot.ep.task_ret += period.reward;
     for (sum, term) in slot.ep.term_sums.iter_mut().zip(terms) {
         *sum += term;
     }
+    for (sum, v) in slot.ep.task_term_sums.iter_mut().zip(&slot.task_terms) {
+        *sum += v;
+    }
+    // Reference-relative tests only while the reference is followed (t < τ).
+    let active = t < tau_of(slot, reference);
     let root_err = (0..3)
         .map(|k| (s.pelvis_in_world_m[k] - r.pelvis_in_world_m[k]).powi(2))
         .sum::<f64>()
         .sqrt();
-    let fallen = s.uprightness() < cfg.fall_uprightness
-        || s.pelvis_in_world_m[2] < r.pelvis_in_world_m[2] - cfg.fall_height_m;
-    let lost = root_err > cfg.max_root_error_m || errors[2].sqrt() > cfg.max_end_effector_error_m;
+    let tilted = sh.tilt.is_fault(
+        &s.pelvis_quat_wxyz,
+        &r.pelvis_quat_wxyz,
+        active,
+        cfg.fall_uprightness,
+    );
+    let below = active && s.pelvis_in_world_m[2] < r.pelvis_in_world_m[2] - cfg.fall_height_m;
+    let lost = active
+        && (root_err > cfg.max_root_error_m || errors[2].sqrt() > cfg.max_end_effector_error_m);
+    let fallen = tilted || below || slot.tracker.state().fallen;
     slot.terminated = fallen || lost || !s.pelvis_in_world_m.iter().all(|x| x.is_finite());
-    slot.truncated = !slot.terminated && t + g1_model::CONTROL_DT_S > reference.duration_s() + 1e-9;
+    slot.truncated = !slot.terminated && t + g1_model::CONTROL_DT_S > horizon_of(slot, sh) + 1e-9;
     if slot.terminated || slot.truncated {
-        observe(w, slot, reference, cfg, layout, task_dim, true).map_err(with_env)?;
+        observe(w, slot, sh, true).map_err(with_env)?;
         let steps = slot.ep.steps.max(1) as f64;
+        let state = slot.tracker.state();
         slot.finished = Some(Episode {
             steps: slot.ep.steps,
             ret: slot.ep.ret,
             term_means: slot.ep.term_sums.map(|x| x / steps),
             terminated: slot.terminated,
             end_t_s: t,
+            tau_s: slot.ep.tau_s,
+            succeeded: state.succeeded(),
+            task_ret: slot.ep.task_ret,
+            task_term_means: slot.ep.task_term_sums.iter().map(|x| x / steps).collect(),
+            task: state.clone(),
         });
-        begin_episode(w, slot, reference, cfg)?;
+        begin_episode(w, slot, sh)?;
     }
-    observe(w, slot, reference, cfg, layout, task_dim, false).map_err(with_env)
+    observe(w, slot, sh, false).map_err(with_env)
 }
 
 #[cfg(test)]
@@ -748,5 +1047,145 @@ mod tests {
         }
         // 0.5 s at 30 Hz: 15 control steps.
         assert_eq!(ended_at, Some(15));
+    }
+
+    /// Never terminate by tracking error or height: these tests are about τ and tilt.
+    fn lenient() -> TrackingConfig {
+        TrackingConfig {
+            reset: ResetMode::FirstFrame,
+            fall_height_m: 10.0,
+            max_root_error_m: 10.0,
+            max_end_effector_error_m: 10.0,
+            ..TrackingConfig::default()
+        }
+    }
+
+    #[test]
+    fn a_fixed_release_masks_the_reference_and_ends_the_episode_after_its_window() {
+        let cfg = TrackingConfig {
+            release: ReleaseTime::Fixed { tau_s: 0.5 },
+            after_release_s: 0.3,
+            fall_uprightness: -2.0,
+            ..lenient()
+        };
+        let r = motion::synthetic::crouch(1.0, 0.05, 30.0).unwrap();
+        let mut env = TrackingEnv::new(Task::Flat, r, cfg, 1, 1, 3).unwrap();
+        env.reset_all().unwrap();
+        let r0 = Layout::new(Task::Flat).reference_offset();
+        let mut obs = Vec::new();
+        let stand = [0.0f32; ACTION_DIM];
+        let mut ended_at = None;
+        for k in 1..=40 {
+            let out = env.step(&stand).unwrap();
+            if out.terminated[0] {
+                panic!("terminated at step {k}");
+            }
+            if out.truncated[0] {
+                ended_at = Some(k);
+                assert_eq!(out.episodes[0].tau_s, Some(0.5));
+                break;
+            }
+            env.observations_into(&mut obs);
+            let t = k as f64 / 30.0;
+            let block = &obs[r0..];
+            if t < 0.5 - 1e-9 {
+                assert_eq!(block[0], 1.0, "active at t = {t}");
+                assert_eq!(block[2], 0.5, "τ observed");
+            } else {
+                assert!(block.iter().all(|&x| x == 0.0), "masked at t = {t}");
+            }
+        }
+        // τ + 0.3 s = 0.8 s: 24 control steps, past nothing of the 1 s reference.
+        assert_eq!(ended_at, Some(24));
+    }
+
+    #[test]
+    fn release_times_are_drawn_per_world_within_the_window_and_resets_stay_before_them() {
+        let cfg = TrackingConfig {
+            release: ReleaseTime::Uniform {
+                min_s: 0.6,
+                max_s: 1.4,
+            },
+            reset: ResetMode::ReferenceStateInit,
+            ..lenient()
+        };
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), cfg, 8, 2, 5).unwrap();
+        env.reset_all().unwrap();
+        let taus: Vec<f64> = (0..8).map(|i| env.tau_s(i).unwrap()).collect();
+        assert!(taus.iter().all(|t| (0.6..=1.4).contains(t)), "{taus:?}");
+        assert!(taus.windows(2).any(|w| w[0] != w[1]), "{taus:?}");
+        let (_, episodes, _) = env.save_state().unwrap();
+        for (e, tau) in episodes.iter().zip(&taus) {
+            assert!(
+                e.start_t_s < *tau,
+                "a reset at {} after τ {tau}",
+                e.start_t_s
+            );
+            assert_eq!(e.tau_s, Some(*tau));
+        }
+        // Same seed, same draws.
+        let mut again = TrackingEnv::new(Task::Flat, crouch(), cfg, 8, 1, 5).unwrap();
+        again.reset_all().unwrap();
+        let bits = |e: &TrackingEnv| -> Vec<u64> {
+            (0..8).map(|i| e.tau_s(i).unwrap().to_bits()).collect()
+        };
+        assert_eq!(bits(&env), bits(&again));
+        // A window past the reference's end is refused by name.
+        let bad = TrackingConfig {
+            release: ReleaseTime::Uniform {
+                min_s: 1.0,
+                max_s: 2.5,
+            },
+            ..cfg
+        };
+        let e = TrackingEnv::new(Task::Flat, crouch(), bad, 1, 1, 5).unwrap_err();
+        assert!(
+            e.to_string().contains("tracking.release")
+                && e.to_string().contains("outside the reference"),
+            "{e}"
+        );
+        assert_eq!(ReleaseTime::parse("uniform:0.6,1.4"), Ok(cfg.release));
+        assert_eq!(
+            ReleaseTime::parse("fixed:2"),
+            Ok(ReleaseTime::Fixed { tau_s: 2.0 })
+        );
+        assert_eq!(ReleaseTime::parse("never"), Ok(ReleaseTime::Never));
+        assert!(ReleaseTime::parse("uniform:2,1").is_err());
+        assert!(ReleaseTime::parse("sometimes").is_err());
+    }
+
+    #[test]
+    fn an_inverted_reference_ends_nothing_under_the_follow_reference_tilt_rule() {
+        // The G1 upside down in the air (1.2 m up), as a handstand reference is at its end.
+        let q = g1_model::pose::DEFAULT_STANDING.q_rad;
+        let poses: Vec<motion::Pose> = (0..30)
+            .map(|_| ([0.0, 0.0, 1.2], [0.0, 1.0, 0.0, 0.0], q))
+            .collect();
+        let r = Reference::from_poses(30.0, "inverted", &poses, motion::ContactRule::default())
+            .unwrap();
+        let first_step = |tilt_rule: TiltRule| {
+            let cfg = TrackingConfig {
+                tilt_rule: Some(tilt_rule),
+                release: ReleaseTime::Fixed { tau_s: 0.5 },
+                ..lenient()
+            };
+            let mut env = TrackingEnv::new(Task::Handstand, r.clone(), cfg, 1, 1, 1).unwrap();
+            env.reset_all().unwrap();
+            env.step(&[0.0; ACTION_DIM]).unwrap().terminated[0]
+        };
+        assert!(
+            first_step(TiltRule::Absolute),
+            "absolute: inverted is a fall"
+        );
+        assert!(
+            !first_step(TiltRule::FollowReference),
+            "inverted with the reference"
+        );
+        let env = TrackingEnv::new(Task::Handstand, r, lenient(), 1, 1, 1).unwrap();
+        assert_eq!(
+            env.tilt_rule(),
+            TiltRule::FollowReference,
+            "the handstand's rule"
+        );
     }
 }

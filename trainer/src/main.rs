@@ -9,9 +9,12 @@
 //! - `trainer bench-retarget`: retargeting speed on one core, beside `mink` (Python).
 //! - `trainer track`, `trainer finetune-start`, `trainer eval`: the tracker's training stages
 //!   and its evaluation; `trainer bench-train`: training throughput.
+//! - `trainer propose-task INPUT --task-hint TEXT -o SPEC.toml`: a vision-language model looks
+//!   at frames of the failed attempt and proposes the task spec, validated by tracc's loader.
 
 mod bench;
 mod bench_retarget;
+mod propose;
 mod retarget;
 mod stages;
 
@@ -71,6 +74,9 @@ enum Cmd {
     Eval(stages::EvalArgs),
     /// Benchmark training throughput (1 and 2 threads) and where an iteration's time goes.
     BenchTrain(stages::BenchArgs),
+    /// Ask a vision-language model (OpenAI-compatible chat completions) for the task spec of a
+    /// failed attempt: outcome, 3 reward candidates, the PoNR window; validated, then written.
+    ProposeTask(propose::Args),
     /// Write a freshly initialised policy checkpoint (the method's network) for a task.
     Init {
         /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
@@ -106,6 +112,7 @@ fn main() -> Result<()> {
         Cmd::FinetuneStart(args) => stages::finetune(&args),
         Cmd::Eval(args) => stages::eval(&args),
         Cmd::BenchTrain(args) => stages::bench(&args),
+        Cmd::ProposeTask(args) => propose::run(&args).map(|_| ()),
         Cmd::Init {
             task,
             output,
@@ -182,6 +189,33 @@ fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<()> {
     let state = RobotState::at_rest(&pose);
     let cmd = g1_model::motor::stand_hold(&pose.q_rad);
     let mut world = sim.world(&state)?;
+    // The task layer over the stand: the bundled spec of the scene's task, checked against the
+    // retargeted reference, its Table III reward and Table IV criterion at physics rate.
+    let spec = task::TaskSpec::bundled(task);
+    if let Some(spec) = &spec {
+        let reference = out.join("reference.ref");
+        let fits = if reference.is_file() {
+            let r = motion::Reference::load(&reference)?;
+            spec.validate_for_clip(r.duration_s())?;
+            format!("fits the {:.1} s reference", r.duration_s())
+        } else {
+            "(no reference to check it against)".into()
+        };
+        println!(
+            "tracc demo: task spec {} — \"{}\"\n  window  [{:?}, {:?}] s {fits}; candidates {}",
+            spec.source_name,
+            spec.outcome,
+            spec.ponr_window_s[0],
+            spec.ponr_window_s[1],
+            spec.candidates
+                .iter()
+                .map(|c| c.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let candidate = spec.as_ref().and_then(|s| s.candidates.first().cloned());
+    let mut tracker = task::TaskTracker::new(&scene, model, candidate)?;
 
     println!("tracc demo: the G1 standing under PD in the `{task}` scene");
     println!(
@@ -219,18 +253,19 @@ fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<()> {
     );
     let mut trace = String::from("t_s,pelvis_z_m,uprightness,pelvis_x_m,pelvis_y_m\n");
     let wall = std::time::Instant::now();
-    let report = g1_sim::stand_trial(&mut world, &state, &cmd, seconds, |k, s| {
-        let _ = writeln!(
-            trace,
-            "{},{},{},{},{}",
-            (k + 1) as f64 * g1_model::CONTROL_DT_S,
-            s.pelvis_in_world_m[2],
-            s.uprightness(),
-            s.pelvis_in_world_m[0],
-            s.pelvis_in_world_m[1]
-        );
-        bar.inc(1);
-    })?;
+    let report =
+        g1_sim::stand_trial_observed(&mut world, &state, &cmd, seconds, &mut tracker, |k, s| {
+            let _ = writeln!(
+                trace,
+                "{},{},{},{},{}",
+                (k + 1) as f64 * g1_model::CONTROL_DT_S,
+                s.pelvis_in_world_m[2],
+                s.uprightness(),
+                s.pelvis_in_world_m[0],
+                s.pelvis_in_world_m[1]
+            );
+            bar.inc(1);
+        })?;
     let wall_s = wall.elapsed().as_secs_f64();
     bar.finish_and_clear();
     let trace_path = out.join("trace.csv");
@@ -259,6 +294,28 @@ fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<()> {
         "          sole contacts at the end: {}",
         report.sole_contacts_at_end
     );
+    if let Some(c) = tracker.reward().cloned() {
+        let mut means = vec![0.0; c.terms.len()];
+        let period = tracker.take_period(&mut means);
+        let st = tracker.state();
+        println!(
+            "  task    {task} by Table IV: success {} (hold {:.2} s of {} s), fallen {}; {} reward {:.3} per step over {} physics steps",
+            if st.succeeded() { "yes" } else { "no" },
+            st.hold_s,
+            task::success::hold_s(task),
+            if st.fallen { "yes" } else { "no" },
+            c.name,
+            period.reward,
+            period.substeps
+        );
+        let terms: Vec<String> = c
+            .terms
+            .iter()
+            .zip(&means)
+            .map(|(t, m)| format!("{} {m:.2}", t.name))
+            .collect();
+        println!("          terms: {}", terms.join(", "));
+    }
     let standing = report.max_height_deviation_m < 0.02 && report.min_uprightness > 0.95;
     println!(
         "  verdict {}",

@@ -272,15 +272,26 @@ impl Policy {
         self.norm_inv_std = Tensor::from_slice(&inv_std);
     }
 
-    /// Normalise raw observations `[B, D]` exactly as the exported graph does.
+    /// Normalise raw observations `[B, D]` exactly as the exported graph does (no mask).
     pub fn normalise(&self, obs: &Tensor) -> Tensor {
         let c = self.config.obs_clip as f32;
         ((obs - &self.norm_mean) * &self.norm_inv_std).clamp(f64::from(-c), f64::from(c))
     }
 
+    /// What the actor and the critic receive for raw observations `[B, D]`: normalised and
+    /// clipped, the reference block multiplied by the raw `ref_active` (exact zeros from τ on;
+    /// [`g1_model::contract::apply_reference_mask`], as the exported graph does).
+    pub fn network_input(&self, obs: &Tensor) -> Tensor {
+        let x = self.normalise(obs);
+        let r0 = (self.config.proprio_dim + self.config.task_dim) as i64;
+        let active = obs.narrow(1, r0 + g1_model::contract::REF_ACTIVE_IN_BLOCK as i64, 1);
+        let reference = x.narrow(1, r0, self.config.reference_dim as i64) * active;
+        Tensor::cat(&[x.narrow(1, 0, r0), reference], 1)
+    }
+
     /// Deterministic action (the Gaussian mean) for raw observations `[B, D]` → `[B, 29]`.
     pub fn actor_mean(&self, obs: &Tensor) -> Tensor {
-        let x = self.normalise(obs);
+        let x = self.network_input(obs);
         let b = x.size()[0];
         let t = self.config.token_dim as i64;
         let mut start = 0;
@@ -317,7 +328,7 @@ impl Policy {
 
     /// State values for raw observations `[B, D]` → `[B]`.
     pub fn value(&self, obs: &Tensor) -> Tensor {
-        let mut y = self.normalise(obs);
+        let mut y = self.network_input(obs);
         for l in &self.critic {
             y = y.apply(l).elu();
         }

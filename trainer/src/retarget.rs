@@ -6,11 +6,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use g1_model::mjcf::{Scene, Task};
-use motion::align::{self, Anchor};
+use motion::align::{self, Anchor, FloorMode};
 use motion::human::{HumanKeypoints, Keypoint, KeypointFrame};
 use motion::ik::Config;
 use motion::report::Report;
-use motion::retarget::{self, Placement, Retargeted};
+use motion::retarget::{self, Ground, Placement, Retargeted};
 use motion::{Reference, csv};
 use serde::Deserialize;
 
@@ -45,9 +45,10 @@ pub struct Args {
     /// BVH units in metres per unit (default: detected).
     #[arg(long)]
     pub bvh_scale: Option<f64>,
-    /// Floor: `drift` removes a slow drift of the reconstruction's floor height (±1 s
-    /// windows; the default, except for box-jump and log-walk, whose people stand on raised
-    /// objects); `constant` keeps one ground offset for the whole clip.
+    /// Floor: `drift` (the default, every scene) removes a slow drift of the reconstruction's
+    /// floor height (±1 s windows), measured above the scene's surface under each foot, so
+    /// people standing on a box or a log stay on it; `constant` keeps one ground offset for the
+    /// whole clip.
     #[arg(long)]
     pub floor: Option<Floor>,
     /// Do not write the pictures.
@@ -60,9 +61,14 @@ pub struct Args {
 pub enum Floor {
     /// One offset for the whole clip.
     Constant,
-    /// Follow a slow drift of the floor height.
+    /// Follow a slow drift of the floor height, measured above the scene's surface under each
+    /// foot (`motion::retarget::remove_floor_drift_in_scene`).
     Drift,
 }
+
+/// Half-width of the floor-drift window, s: longer than a jump's flight (kept), shorter than
+/// the time the reconstruction takes to drift noticeably (the real clip: 0.13 m over 10 s).
+const DRIFT_WINDOW_S: f64 = 1.0;
 
 /// The task file's placement fields.
 #[derive(Debug, Default, Deserialize)]
@@ -134,56 +140,74 @@ pub fn run(args: &Args) -> Result<Report> {
             .unwrap_or("start"),
     )?;
 
-    let mut input = load(args)?;
-    let floor = args.floor.unwrap_or(match args.task {
-        Task::BoxJump | Task::LogWalk => Floor::Constant,
-        _ => Floor::Drift,
-    });
-    if let (Input::Human(h), Floor::Drift) = (&mut input, floor) {
-        let worst = motion::human::remove_floor_drift(&mut h.frames, h.fps, 1.0);
-        println!("  floor drift removed: up to {:.1} mm", worst * 1e3);
-    }
+    let input = load(args)?;
+    // Drift removal relative to the surface under each foot is right in every scene (a foot on
+    // the box top has no drift there), so it is the default everywhere.
+    let floor = match args.floor.unwrap_or(Floor::Drift) {
+        Floor::Drift => FloorMode::Drift {
+            window_s: DRIFT_WINDOW_S,
+        },
+        Floor::Constant => FloorMode::Constant,
+    };
     let wall = std::time::Instant::now();
-    let mut rt = match input {
+    let (rt, placement, passes) = match input {
         Input::Human(h) => {
             let bar = indicatif::ProgressBar::new(h.frames.len() as u64);
             bar.set_style(
                 indicatif::ProgressStyle::with_template(
-                    "  retargeting {bar:40} {pos}/{len} frames {per_sec}",
+                    "  retargeting, pass {msg} {bar:40} {pos}/{len} frames {per_sec}",
                 )
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
-            let rt = retarget::retarget(&h, None, &retarget::Settings::default(), |k, _| {
-                bar.set_position(k as u64)
-            })?;
+            let placed = align::retarget_in_scene(
+                &h,
+                &scene,
+                anchor,
+                floor,
+                &retarget::Settings::default(),
+                |pass, k, _| {
+                    bar.set_message(pass.to_string());
+                    bar.set_position(k as u64);
+                },
+            )?;
             bar.finish_and_clear();
-            rt
+            if let FloorMode::Drift { .. } = floor {
+                println!(
+                    "  floor drift removed: up to {:.1} mm (above the scene's surfaces)",
+                    placed.drift_removed_m * 1e3
+                );
+            }
+            let passes = (placed.passes, placed.placement_change);
+            (placed.retargeted, placed.placement, Some(passes))
         }
-        Input::Robot(reference) => Retargeted {
-            human: HumanKeypoints {
-                fps: reference.fps,
-                source: reference.source.clone(),
-                frames: Vec::new(),
-            },
-            targets_m: Vec::new(),
-            achieved_m: Vec::new(),
-            lift_m: vec![0.0; reference.frames.len()],
-            scales: retarget::ChainScales {
-                legs: 1.0,
-                torso: 1.0,
-                arms: 1.0,
-                human_lengths_m: retarget::robot_chain_lengths(),
-            },
-            placement: Placement {
-                yaw_rad: 0.0,
-                translation_m: [0.0; 3],
-            },
-            reference,
-        },
+        Input::Robot(reference) => {
+            let mut rt = Retargeted {
+                human: HumanKeypoints {
+                    fps: reference.fps,
+                    source: reference.source.clone(),
+                    frames: Vec::new(),
+                },
+                targets_m: Vec::new(),
+                achieved_m: Vec::new(),
+                lift_m: vec![0.0; reference.frames.len()],
+                scales: retarget::ChainScales {
+                    legs: 1.0,
+                    torso: 1.0,
+                    arms: 1.0,
+                    human_lengths_m: retarget::robot_chain_lengths(),
+                },
+                placement: Placement::IDENTITY,
+                ground: Ground::new(scene, Placement::IDENTITY),
+                reference,
+            };
+            // An imported G1 motion is placed as it is (no IK to ground it again); its report
+            // measures it above the scene's surfaces where it lands.
+            let placement = align::placement(&rt, &scene, anchor)?;
+            align::apply(&mut rt, &placement);
+            (rt, placement, None)
+        }
     };
     let retarget_s = wall.elapsed().as_secs_f64();
-    let placement = align::placement(&rt, &scene, anchor)?;
-    align::apply(&mut rt, &placement);
 
     let is_csv = args
         .output
@@ -195,7 +219,7 @@ pub fn run(args: &Args) -> Result<Report> {
         rt.reference.save(&args.output)?;
     }
     let report = if rt.targets_m.is_empty() {
-        let mut r = Report::of_reference(&rt.reference);
+        let mut r = Report::of_reference_on(&rt.reference, &rt.ground);
         r.placement = Some(rt.placement);
         r
     } else {
@@ -219,6 +243,13 @@ pub fn run(args: &Args) -> Result<Report> {
         align::anchor_xy(&scene)[0],
         align::anchor_xy(&scene)[1]
     );
+    if let Some((count, (moved_m, moved_rad))) = passes {
+        println!(
+            "  placement passes                       {count} (1 flat, then the scene; anchor off by {:.2} mm, {:.2} mrad)",
+            moved_m * 1e3,
+            moved_rad * 1e3
+        );
+    }
     println!("  wrote {}", args.output.display());
     let base = args.report.clone().unwrap_or_else(|| args.output.clone());
     if let Some(p) = &args.report {
@@ -239,6 +270,44 @@ pub fn run(args: &Args) -> Result<Report> {
 const HUMAN: [u8; 3] = [31, 119, 180];
 const ROBOT: [u8; 3] = [255, 127, 14];
 const CONTACT: [u8; 3] = [214, 39, 40];
+const SURFACE: [u8; 3] = [127, 127, 127];
+
+/// The raised surfaces under the robot in a side view (x forward, z up): the support height
+/// along x at the pelvis's y (a box's top and faces, the log's profile), shifted by `dx`.
+/// Nothing is drawn over the bare floor (the view draws the floor line).
+fn surface_profile(rt: &Retargeted, centre_xy_m: [f64; 2], dx: f64) -> Vec<plot::Segment> {
+    /// Sampling step along x, m: finer than any object edge needs in a 320-pixel panel.
+    const STEP_M: f64 = 0.01;
+    /// Half-width of the profile around the pelvis, m (the robot's half of a panel).
+    const HALF_WIDTH_M: f64 = 0.8;
+    let steps = (2.0 * HALF_WIDTH_M / STEP_M).round() as usize;
+    let at = |i: usize| {
+        let x = centre_xy_m[0] - HALF_WIDTH_M + i as f64 * STEP_M;
+        (x, rt.ground.height_m([x, centre_xy_m[1]]))
+    };
+    let segment = |a: [f64; 2], b: [f64; 2]| plot::Segment {
+        a: [a[0] + dx, a[1]],
+        b: [b[0] + dx, b[1]],
+        color: SURFACE,
+        width_px: 2,
+    };
+    // Runs of one height are drawn as one top; a change of height (a box face) vertically.
+    let mut out = Vec::new();
+    let (mut run_x, mut run_h) = at(0);
+    for i in 1..=steps {
+        let (x, h) = at(i);
+        if h != run_h || i == steps {
+            if run_h > 0.0 {
+                out.push(segment([run_x, run_h], [x, run_h]));
+            }
+            if h != run_h && (h > 0.0 || run_h > 0.0) {
+                out.push(segment([x, run_h], [x, h]));
+            }
+            (run_x, run_h) = (x, h);
+        }
+    }
+    out
+}
 
 fn bones(f: &KeypointFrame, dx: f64, color: [u8; 3], width_px: u32) -> Vec<plot::Segment> {
     Keypoint::ALL
@@ -257,7 +326,8 @@ fn bones(f: &KeypointFrame, dx: f64, color: [u8; 3], width_px: u32) -> Vec<plot:
 }
 
 /// A strip of frames seen from the side (x forward, z up): the human (blue, left) beside the
-/// G1 (orange, right), planted feet in red, the floor line.
+/// G1 (orange, right), planted feet in red, the floor line and, under the G1, the scene's raised
+/// surfaces (grey).
 pub fn figure_strip(rt: &Retargeted, path: &Path) -> Result<()> {
     let n = rt.reference.frames.len();
     let count = n.min(8);
@@ -281,6 +351,11 @@ pub fn figure_strip(rt: &Retargeted, path: &Path) -> Result<()> {
             if let Some(h) = rt.human.frames.get(k) {
                 segments.extend(bones(h, -0.55 - h[0][0], HUMAN, 2));
             }
+            segments.extend(surface_profile(
+                rt,
+                [centre, f.pelvis_in_world_m[1]],
+                0.45 - centre,
+            ));
             segments.extend(bones(&robot, 0.45 - centre, ROBOT, 3));
             for (side, toe) in [(0, Keypoint::LeftToe), (1, Keypoint::RightToe)] {
                 if f.foot_contact[side] {

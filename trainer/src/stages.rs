@@ -15,9 +15,18 @@ use trainer::train::{self, Preset, RunDir, Stage, TrainConfig};
 /// Arguments of `trainer track`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrackArgs {
-    /// Task scene.
+    /// Task scene (default: the spec's task).
     #[arg(long)]
-    pub task: Task,
+    pub task: Option<Task>,
+    /// Task spec: a bundled task name (`box-jump`) or a TOML file. Gives the scene's object
+    /// placement, the PoNR window τ is drawn from per episode, and the reward candidate whose
+    /// terms are logged.
+    #[arg(long)]
+    pub spec: Option<String>,
+    /// Release time per episode: `never`, `fixed:S` or `uniform:MIN,MAX` (default: uniform
+    /// over the spec's window, or never without a spec).
+    #[arg(long)]
+    pub release: Option<String>,
     /// Reference motion (tracc reference file or 36-column G1 CSV), or `crouch` for the
     /// built-in synthetic standing-to-crouch motion (2.5 s, 0.15 m).
     #[arg(long)]
@@ -63,19 +72,38 @@ pub struct FinetuneArgs {
 /// Arguments of `trainer eval`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct EvalArgs {
-    /// Policy checkpoint (`runs/x/checkpoints/iter_N.safetensors`), or `untrained:SEED` for a
-    /// freshly initialised policy of the run's network.
+    /// Policy checkpoint (`runs/x/checkpoints/iter_N.safetensors`), `untrained:SEED` for a
+    /// freshly initialised policy, or `scripted:zero` (zero actions: the default pose under the
+    /// motor PD), the baselines.
     pub checkpoint: String,
     /// Episodes (from the first frame, small seeded joint noise; deterministic actions).
     #[arg(long, default_value_t = 32)]
     pub episodes: usize,
-    /// Reference (default: the one in the run folder's config.json).
+    /// Reference (default: the one in the run folder's config.json); `crouch` for the
+    /// synthetic one.
     #[arg(long)]
     pub reference: Option<String>,
-    /// Run folder whose config gives the task, reference and network (default: the
-    /// checkpoint's run folder).
+    /// Run folder whose config gives the task, reference, spec and network (default: the
+    /// checkpoint's run folder, if it is in one).
     #[arg(long)]
     pub run: Option<PathBuf>,
+    /// Task spec (bundled name or TOML file): the scene, the success criterion's task, the
+    /// candidate whose terms are reported, the time allowed after τ.
+    #[arg(long)]
+    pub spec: Option<String>,
+    /// The spec's candidate to report (name or index; default its first).
+    #[arg(long)]
+    pub candidate: Option<String>,
+    /// Release time τ, s (default: the middle of the spec's window; without a spec the
+    /// reference is followed to its end). Episodes last τ + completion + the success hold.
+    #[arg(long)]
+    pub tau: Option<f64>,
+    /// Task, without a run folder or spec.
+    #[arg(long)]
+    pub task: Option<Task>,
+    /// Network of `untrained:SEED` without a run folder.
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: Preset,
     /// Write the report as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -146,18 +174,55 @@ fn run(run_dir: &Path, cfg: TrainConfig, init: Option<Policy>) -> Result<()> {
     Ok(())
 }
 
+/// The spec of `--spec`, checked against the reference it will be used with.
+fn load_spec(arg: &str, reference: &motion::Reference) -> Result<task::TaskSpec> {
+    let spec = task::TaskSpec::resolve(arg)?;
+    spec.validate_for_clip(reference.duration_s())?;
+    Ok(spec)
+}
+
+/// The task: `--task`, the spec's, or an error when they disagree or neither is given.
+fn pick_task(task: Option<Task>, spec: Option<&task::TaskSpec>) -> Result<Task> {
+    match (task, spec) {
+        (Some(t), Some(s)) if t != s.task() => {
+            bail!(
+                "--task {t} disagrees with the spec {} ({})",
+                s.source_name,
+                s.task
+            )
+        }
+        (Some(t), _) => Ok(t),
+        (None, Some(s)) => Ok(s.task()),
+        (None, None) => bail!("--task or --spec is required"),
+    }
+}
+
 /// `trainer track`.
 pub fn track(a: &TrackArgs) -> Result<()> {
     let reference = resolve_reference(&a.reference, &a.out)?;
+    let reference_m = train::read_reference(&reference)?;
+    let spec = a
+        .spec
+        .as_deref()
+        .map(|s| load_spec(s, &reference_m))
+        .transpose()?;
+    let task = pick_task(a.task, spec.as_ref())?;
     let mut cfg = match &a.config {
         Some(p) => {
             let mut c = read_config_file(p)?;
-            c.task = a.task.name().into();
+            c.task = task.name().into();
             c.reference = reference.clone();
             c
         }
-        None => TrainConfig::preset(a.preset, Stage::Track, a.task, &reference),
+        None => TrainConfig::preset(a.preset, Stage::Track, task, &reference),
     };
+    if let Some(spec) = spec {
+        cfg = cfg.with_spec(spec);
+    }
+    if let Some(r) = &a.release {
+        cfg.tracking.release =
+            trainer::env::ReleaseTime::parse(r).map_err(|e| anyhow::anyhow!("--release {e}"))?;
+    }
     if let Some(n) = a.iterations {
         cfg.iterations = n;
     }
@@ -211,6 +276,8 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
         reset: ResetMode::FirstFrame,
         ..prev.tracking
     };
+    cfg.spec = prev.spec.clone();
+    cfg.candidate = prev.candidate.clone();
     cfg.from_run = Some(a.from.clone());
     if let Some(n) = a.iterations {
         cfg.iterations = n;
@@ -224,80 +291,156 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
     run(&out, cfg, Some(policy))
 }
 
+/// The policy `trainer eval` runs.
+pub enum EvalPolicy {
+    /// A network (trained or freshly initialised).
+    Net(Box<Policy>),
+    /// Zero actions: the default pose held by the motor PD.
+    Zero,
+}
+
+impl EvalPolicy {
+    fn act(&self, obs: &[f32], n: usize, d: usize) -> Result<Vec<f32>> {
+        Ok(match self {
+            EvalPolicy::Net(p) => {
+                let o = Tensor::from_slice(obs).view([n as i64, d as i64]);
+                Vec::<f32>::try_from(tch::no_grad(|| p.actor_mean(&o)).flatten(0, -1))?
+            }
+            EvalPolicy::Zero => vec![0.0; n * ACTION_DIM],
+        })
+    }
+}
+
+/// A task term's mean value in an evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct TermReport {
+    /// Column name.
+    pub name: String,
+    /// Its weight in the candidate.
+    pub weight: f64,
+    /// Mean value per control step over every step of every episode.
+    pub mean: f64,
+}
+
 /// The evaluation report.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     /// The checkpoint evaluated.
     pub checkpoint: String,
+    /// The task.
+    pub task: String,
     /// Episodes run.
     pub episodes: usize,
-    /// Episodes that reached the end of the reference.
+    /// The release time, s (`None`: the reference was followed to its end).
+    pub tau_s: Option<f64>,
+    /// Episode length, s (τ + completion + success hold, or the reference's duration).
+    pub horizon_s: f64,
+    /// Episodes that ran the whole horizon without a termination (fall, tracking loss).
     pub survival_rate: f64,
-    /// Root-mean-square error per term over all steps: joint pose (rad), joint velocity
-    /// (rad/s), end effectors (m), root (m, with the orientation share).
+    /// Episodes that succeeded by the task's Table IV criterion (held, and never fallen).
+    pub success_rate: f64,
+    /// Fraction of episodes in which each of the task's events latched.
+    pub events: Vec<(String, f64)>,
+    /// The candidate whose terms are reported.
+    pub candidate: Option<String>,
+    /// Mean task reward per control step.
+    pub task_reward: f64,
+    /// Mean undiscounted task return.
+    pub task_return: f64,
+    /// Every term of the candidate.
+    pub task_terms: Vec<TermReport>,
+    /// Root-mean-square error per tracking term over the steps before τ: joint pose (rad),
+    /// joint velocity (rad/s), end effectors (m), root (m, with the orientation share).
     pub rms_errors: [f64; 4],
-    /// Mean per-step reward of each term.
+    /// Mean per-step reward of each tracking term before τ.
     pub term_rewards: [f64; 4],
-    /// Mean undiscounted return.
+    /// Mean undiscounted tracking return.
     pub mean_return: f64,
-    /// Mean time at which tracking was lost (terminated episodes), s.
+    /// Mean time of the terminations, s.
     pub mean_time_lost_s: Option<f64>,
-    /// Earliest time tracking was lost, s.
+    /// Earliest termination, s.
     pub first_time_lost_s: Option<f64>,
     /// Reference duration, s.
     pub reference_duration_s: f64,
 }
 
-/// Evaluate a policy deterministically from the first frame.
+/// Evaluate a policy deterministically from the first frame, released at `tau_s` (never if
+/// `None`), over the whole horizon, in the run's scene with its task layer.
 pub fn evaluate(
-    policy: &Policy,
+    policy: &EvalPolicy,
     cfg: &TrainConfig,
     episodes: usize,
     label: &str,
+    tau_s: Option<f64>,
 ) -> Result<EvalReport> {
     let reference = train::load_reference(cfg)?;
     let duration = reference.duration_s();
+    let after = cfg.spec.as_ref().map_or(
+        cfg.tracking.after_release_s,
+        task::TaskSpec::after_release_s,
+    );
     let tracking = trainer::env::TrackingConfig {
         reset: ResetMode::FirstFrame,
+        release: match tau_s {
+            Some(tau_s) => trainer::env::ReleaseTime::Fixed { tau_s },
+            None => trainer::env::ReleaseTime::Never,
+        },
+        after_release_s: after,
         ..cfg.tracking
     };
+    let horizon = tau_s.map_or(duration, |t| t + after);
+    let candidate = cfg.reward_candidate()?;
     let n = episodes.clamp(1, 256);
-    let mut env = TrackingEnv::new(
-        cfg.task()?,
+    let mut env = TrackingEnv::with_scene(
+        &cfg.scene()?,
         reference,
         tracking,
+        candidate.clone(),
         n,
         cfg.threads.max(1),
         12_345,
     )?;
-    env.reset_all()?;
+    let k_terms = env.task_term_names().len();
     let d = env.obs_dim();
     let mut obs = Vec::new();
     let mut finished: Vec<Option<trainer::env::Episode>> = vec![None; n];
     let mut sq = [0.0f64; 4];
     let mut rew = [0.0f64; 4];
-    let mut steps = 0.0f64;
-    let max_steps = (duration / g1_model::CONTROL_DT_S).ceil() as usize + 2;
+    let mut tracked_steps = 0.0f64;
+    let mut task_sums = vec![0.0f64; k_terms];
+    let mut task_reward_sum = 0.0f64;
+    let mut task_steps = 0.0f64;
+    let max_steps = (horizon / g1_model::CONTROL_DT_S).ceil() as usize + 2;
     let mut done = 0;
     let mut rounds = 0;
-    let mut results = Vec::new();
+    let mut results: Vec<trainer::env::Episode> = Vec::new();
     while done < episodes && rounds < episodes.div_ceil(n) + 1 {
         rounds += 1;
         finished.iter_mut().for_each(|f| *f = None);
         env.reset_all()?;
-        for _ in 0..max_steps {
+        for step in 0..max_steps {
             env.observations_into(&mut obs);
-            let o = Tensor::from_slice(&obs).view([n as i64, d as i64]);
-            let a = Vec::<f32>::try_from(tch::no_grad(|| policy.actor_mean(&o)).flatten(0, -1))?;
-            debug_assert_eq!(a.len(), n * ACTION_DIM);
+            let a = policy.act(&obs, n, d)?;
             let out = env.step(&a)?;
+            let t = (step + 1) as f64 * g1_model::CONTROL_DT_S;
+            let before_tau = tau_s.is_none_or(|tau| t <= tau + 1e-9);
             for (i, f) in finished.iter().enumerate() {
                 if f.is_none() {
-                    for m in 0..4 {
-                        sq[m] += out.errors[i][m];
-                        rew[m] += out.terms[i][m];
+                    if before_tau {
+                        for m in 0..4 {
+                            sq[m] += out.errors[i][m];
+                            rew[m] += out.terms[i][m];
+                        }
+                        tracked_steps += 1.0;
                     }
-                    steps += 1.0;
+                    for (s, v) in task_sums
+                        .iter_mut()
+                        .zip(&out.task_terms[i * k_terms..(i + 1) * k_terms])
+                    {
+                        *s += v;
+                    }
+                    task_reward_sum += f64::from(out.task_rewards[i]);
+                    task_steps += 1.0;
                 }
             }
             // Episodes end in env order within a step; map them back by their flags.
@@ -316,23 +459,50 @@ pub fn evaluate(
         }
         for e in finished.iter().flatten() {
             if done < episodes {
-                results.push(*e);
+                results.push(e.clone());
                 done += 1;
             }
         }
     }
     let count = results.len().max(1) as f64;
+    let rate = |f: &dyn Fn(&trainer::env::Episode) -> bool| {
+        results.iter().filter(|e| f(e)).count() as f64 / count
+    };
     let lost: Vec<f64> = results
         .iter()
         .filter(|e| e.terminated)
         .map(|e| e.end_t_s)
         .collect();
+    let task = cfg.task()?;
+    let events = task::Event::ALL
+        .into_iter()
+        .filter(|e| e.task() == task)
+        .map(|e| (e.name().to_string(), rate(&|ep| ep.task.latched(e))))
+        .collect();
     Ok(EvalReport {
         checkpoint: label.into(),
+        task: task.name().into(),
         episodes: results.len(),
-        survival_rate: results.iter().filter(|e| !e.terminated).count() as f64 / count,
-        rms_errors: sq.map(|s| (s / steps.max(1.0)).sqrt()),
-        term_rewards: rew.map(|r| r / steps.max(1.0)),
+        tau_s,
+        horizon_s: horizon,
+        survival_rate: rate(&|e| !e.terminated),
+        success_rate: rate(&|e| e.succeeded),
+        events,
+        candidate: candidate.as_ref().map(|c| c.name.clone()),
+        task_reward: task_reward_sum / task_steps.max(1.0),
+        task_return: results.iter().map(|e| e.task_ret).sum::<f64>() / count,
+        task_terms: candidate
+            .iter()
+            .flat_map(|c| c.terms.iter())
+            .zip(&task_sums)
+            .map(|(t, s)| TermReport {
+                name: t.name.clone(),
+                weight: t.weight,
+                mean: s / task_steps.max(1.0),
+            })
+            .collect(),
+        rms_errors: sq.map(|s| (s / tracked_steps.max(1.0)).sqrt()),
+        term_rewards: rew.map(|r| r / tracked_steps.max(1.0)),
         mean_return: results.iter().map(|e| e.ret).sum::<f64>() / count,
         mean_time_lost_s: (!lost.is_empty()).then(|| lost.iter().sum::<f64>() / lost.len() as f64),
         first_time_lost_s: lost.iter().copied().reduce(f64::min),
@@ -342,28 +512,48 @@ pub fn evaluate(
 
 /// Print an evaluation report.
 pub fn print_report(r: &EvalReport) {
+    let released = match r.tau_s {
+        Some(t) => format!("released at τ = {t:.3} s, horizon {:.2} s", r.horizon_s),
+        None => format!("never released, horizon {:.2} s", r.horizon_s),
+    };
     println!(
-        "evaluation of {} ({} episodes from the first frame)",
-        r.checkpoint, r.episodes
+        "evaluation of {} on {} ({} episodes from the first frame, {released})",
+        r.checkpoint, r.task, r.episodes
     );
     println!(
         "  survival                 {:.1} %",
         100.0 * r.survival_rate
     );
-    println!("  mean return              {:.2}", r.mean_return);
+    println!("  success                  {:.1} %", 100.0 * r.success_rate);
+    for (name, rate) in &r.events {
+        println!("  event {:<18} {:.1} % of episodes", name, 100.0 * rate);
+    }
+    if let Some(c) = &r.candidate {
+        println!(
+            "  task reward ({c})  {:.4} per step, return {:.2}",
+            r.task_reward, r.task_return
+        );
+        for t in &r.task_terms {
+            println!(
+                "    {:<28} weight {:>6.2}  mean {:.4}",
+                t.name, t.weight, t.mean
+            );
+        }
+    }
+    println!("  tracking return          {:.2}", r.mean_return);
     for (m, name) in TERMS.iter().enumerate() {
         println!(
-            "  {:<24} rms error {:.4}, reward {:.3}",
+            "  {:<24} rms error {:.4}, reward {:.3} (before τ)",
             name, r.rms_errors[m], r.term_rewards[m]
         );
     }
     match (r.mean_time_lost_s, r.first_time_lost_s) {
         (Some(mean), Some(first)) => println!(
-            "  tracking lost at         {mean:.2} s on average, first at {first:.2} s (reference {:.2} s)",
+            "  terminated at            {mean:.2} s on average, first at {first:.2} s (reference {:.2} s)",
             r.reference_duration_s
         ),
         _ => println!(
-            "  tracking lost            never (reference {:.2} s)",
+            "  terminated               never (reference {:.2} s)",
             r.reference_duration_s
         ),
     }
@@ -371,25 +561,87 @@ pub fn print_report(r: &EvalReport) {
 
 /// `trainer eval`.
 pub fn eval(a: &EvalArgs) -> Result<()> {
-    let run = match (&a.run, a.checkpoint.strip_prefix("untrained:")) {
-        (Some(r), _) => r.clone(),
-        (None, Some(_)) => bail!("`untrained:SEED` needs --run to know the network and reference"),
-        (None, None) => Path::new(&a.checkpoint)
-            .parent()
-            .and_then(Path::parent)
-            .map(Path::to_path_buf)
-            .context("the checkpoint is not inside a run folder; pass --run")?,
+    let scripted = a.checkpoint.strip_prefix("scripted:");
+    let untrained = a.checkpoint.strip_prefix("untrained:");
+    let run = a.run.clone().or_else(|| {
+        (scripted.is_none() && untrained.is_none())
+            .then(|| {
+                Path::new(&a.checkpoint)
+                    .parent()
+                    .and_then(Path::parent)
+                    .map(Path::to_path_buf)
+                    .filter(|r| r.join("config.json").is_file())
+            })
+            .flatten()
+    });
+    let scratch = std::env::temp_dir().join(format!("tracc-eval-{}", std::process::id()));
+    let spec = a.spec.as_deref().map(task::TaskSpec::resolve).transpose()?;
+    let mut cfg = match &run {
+        Some(r) => read_config(r)?,
+        None => {
+            let reference = a.reference.as_deref().context(
+                "without a run folder, --reference (and --spec or --task) say what to evaluate on",
+            )?;
+            let reference = resolve_reference(reference, &scratch)?;
+            let task = pick_task(a.task, spec.as_ref())?;
+            TrainConfig::preset(a.preset, Stage::Track, task, &reference)
+        }
     };
-    let mut cfg = read_config(&run)?;
-    if let Some(r) = &a.reference {
-        cfg.reference = PathBuf::from(r);
+    if let (Some(r), Some(_)) = (&a.reference, &run) {
+        cfg.reference = resolve_reference(r, &scratch)?;
     }
-    let policy = match a.checkpoint.strip_prefix("untrained:") {
-        Some(seed) => Policy::new(cfg.policy.clone(), seed.parse().context("untrained:SEED")?)?,
-        None => Policy::load(Path::new(&a.checkpoint))
-            .with_context(|| format!("load {}", a.checkpoint))?,
+    let reference = train::load_reference(&cfg)?;
+    if let Some(spec) = spec {
+        if spec.task() != cfg.task()? {
+            bail!(
+                "the spec {} is for {}, the run for {}",
+                spec.source_name,
+                spec.task,
+                cfg.task
+            );
+        }
+        cfg.spec = Some(spec);
+    }
+    if let Some(spec) = &cfg.spec {
+        spec.validate_for_clip(reference.duration_s())?;
+    }
+    if let Some(c) = &a.candidate {
+        cfg.candidate = Some(c.clone());
+    }
+    let tau = a.tau.or_else(|| {
+        cfg.spec
+            .as_ref()
+            .map(|s| 0.5 * (s.ponr_window_s[0] + s.ponr_window_s[1]))
+    });
+    if let Some(t) = tau
+        && !(t.is_finite() && t > 0.0)
+    {
+        bail!("--tau {t}: must be a positive time");
+    }
+    let policy = match (scripted, untrained) {
+        (Some("zero"), _) => EvalPolicy::Zero,
+        (Some(other), _) => bail!("unknown scripted policy `{other}` (known: zero)"),
+        (None, Some(seed)) => EvalPolicy::Net(Box::new(Policy::new(
+            cfg.policy.clone(),
+            seed.parse().context("untrained:SEED")?,
+        )?)),
+        (None, None) => EvalPolicy::Net(Box::new(
+            Policy::load(Path::new(&a.checkpoint))
+                .with_context(|| format!("load {}", a.checkpoint))?,
+        )),
     };
-    let r = evaluate(&policy, &cfg, a.episodes, &a.checkpoint)?;
+    if let EvalPolicy::Net(p) = &policy
+        && p.config.task != cfg.task
+    {
+        bail!(
+            "{} is a {} policy; the evaluation is for {}",
+            a.checkpoint,
+            p.config.task,
+            cfg.task
+        );
+    }
+    let r = evaluate(&policy, &cfg, a.episodes, &a.checkpoint, tau)?;
+    let _ = std::fs::remove_dir_all(&scratch);
     print_report(&r);
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&r)?)
@@ -410,6 +662,49 @@ pub struct BenchArgs {
     pub iterations: usize,
 }
 
+/// What the task layer adds to a physics step: the same standing world of each scene stepped
+/// with and without a [`task::TaskTracker`] evaluating the spec's first candidate after every
+/// step (contacts with forces, latches, hold timer, every term), one thread; both worlds stand
+/// under the stiff standing gains, so they make the same contacts.
+fn task_layer_cost(steps: usize) -> Result<()> {
+    println!(
+        "{:<12} {:>16} {:>18} {:>13}",
+        "task layer", "mj_step+PD µs", "+ task layer µs", "overhead"
+    );
+    for task in Task::ALL.into_iter().filter(|t| *t != Task::Flat) {
+        let spec = task::TaskSpec::bundled(task).context("bundled spec")?;
+        let scene = spec.scene();
+        let sim = g1_sim::G1Sim::from_scene(&scene, &Default::default())?;
+        let state = g1_sim::RobotState::at_rest(&g1_model::pose::DEFAULT_STANDING);
+        let cmd = g1_model::motor::stand_hold(&g1_model::pose::DEFAULT_STANDING.q_rad);
+        let mut plain = sim.world(&state)?;
+        plain.set_command(&cmd);
+        let mut world = sim.world(&state)?;
+        world.set_command(&cmd);
+        let mut tracker =
+            task::TaskTracker::new(&scene, sim.model(), spec.candidates.first().cloned())?;
+        tracker.reset(&world)?;
+        // Interleaved rounds, the fastest of each kind: the least disturbed by other load.
+        let (mut bare, mut with) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..5 {
+            let t0 = Instant::now();
+            plain.step(steps)?;
+            bare = bare.min(t0.elapsed().as_secs_f64() / steps as f64);
+            let t0 = Instant::now();
+            world.step_observed(steps, &mut tracker)?;
+            with = with.min(t0.elapsed().as_secs_f64() / steps as f64);
+        }
+        println!(
+            "{:<12} {:>16.2} {:>18.2} {:>12.1}%",
+            task.name(),
+            bare * 1e6,
+            with * 1e6,
+            100.0 * (with - bare) / bare
+        );
+    }
+    Ok(())
+}
+
 /// `trainer bench-train`: rollout collection at 1 and 2 threads, PPO update time, and where an
 /// iteration's time goes, beside the raw `mj_step` rate.
 pub fn bench(a: &BenchArgs) -> Result<()> {
@@ -428,6 +723,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         "training throughput, small network, {} worlds × 32 steps, crouch reference; raw mj_step+PD: {:.0} physics steps/s on one thread",
         a.envs, raw_rate
     );
+    task_layer_cost(raw_steps / 2)?;
     println!(
         "{:<9} {:>13} {:>10} {:>9} {:>8} {:>8} {:>6} {:>11} {:>16}",
         "threads",

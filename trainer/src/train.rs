@@ -144,6 +144,12 @@ pub struct TrainConfig {
     /// metrics report the unscaled tracking reward.
     #[serde(default = "default_reward_scale")]
     pub reward_scale: f64,
+    /// The task spec (scene placement, PoNR window, reward candidates), if the run has one.
+    #[serde(default)]
+    pub spec: Option<task::TaskSpec>,
+    /// The spec's candidate whose terms are evaluated and logged (name; default the first).
+    #[serde(default)]
+    pub candidate: Option<String>,
 }
 
 fn default_reward_scale() -> f64 {
@@ -245,6 +251,47 @@ impl TrainConfig {
             },
             from_run: None,
             reward_scale: default_reward_scale(),
+            spec: None,
+            candidate: None,
+        }
+    }
+
+    /// Give the run a task spec (for the run's task): its scene and candidate terms, and (for
+    /// the tracking stages) τ drawn per episode from its PoNR window, as the method trains the
+    /// tracker.
+    pub fn with_spec(mut self, spec: task::TaskSpec) -> TrainConfig {
+        let [min_s, max_s] = spec.ponr_window_s;
+        self.tracking.release = crate::env::ReleaseTime::Uniform { min_s, max_s };
+        self.tracking.after_release_s = crate::env::TRACK_POST_RELEASE_S;
+        self.spec = Some(spec);
+        self
+    }
+
+    /// The scene: the spec's placement, else the task's default.
+    pub fn scene(&self) -> Result<g1_model::mjcf::Scene> {
+        Ok(match &self.spec {
+            Some(spec) => spec.scene(),
+            None => g1_model::mjcf::Scene::default_for(self.task()?),
+        })
+    }
+
+    /// The candidate evaluated (the named one, else the spec's first).
+    pub fn reward_candidate(&self) -> Result<Option<task::Candidate>> {
+        let Some(spec) = &self.spec else {
+            return Ok(None);
+        };
+        match &self.candidate {
+            None => Ok(spec.candidates.first().cloned()),
+            Some(name) => spec.candidate(name).cloned().map(Some).ok_or_else(|| {
+                TrainError::Invalid(format!(
+                    "config: the spec has no candidate `{name}` (it has {})",
+                    spec.candidates
+                        .iter()
+                        .map(|c| c.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ))
+            }),
         }
     }
 
@@ -330,6 +377,15 @@ pub struct Metrics {
     pub fall_rate: f64,
     /// Mean per-step reward of each tracking term (pose, velocity, end effector, root).
     pub terms: [f64; 4],
+    /// Mean per-step task reward of the logged candidate (0 without a spec).
+    #[serde(default)]
+    pub task_reward: f64,
+    /// Fraction of the finished episodes that succeeded by the task's criterion.
+    #[serde(default)]
+    pub success_rate: f64,
+    /// Mean per-step value of each of the candidate's terms, in its order.
+    #[serde(default)]
+    pub task_terms: Vec<f64>,
     /// Mean policy loss.
     pub policy_loss: f64,
     /// Mean value loss.
@@ -358,8 +414,20 @@ pub struct Metrics {
     pub update_s: f64,
 }
 
-/// CSV header of [`Metrics`].
+/// CSV header of [`Metrics`] before the task columns.
 pub const METRICS_HEADER: &str = "iteration,env_steps,mean_reward,episode_return,episode_length,fall_rate,pose,velocity,end_effector,root,policy_loss,value_loss,entropy,approx_kl,clip_fraction,learning_rate,grad_norm,env_steps_per_s,collect_s,env_s,physics_thread_s,network_s,update_s";
+
+/// The whole CSV header: [`METRICS_HEADER`], then `task_reward,success_rate` and one
+/// `task.<name>` column per term of the logged candidate (terms are data, so the columns are
+/// too).
+pub fn metrics_header(term_names: &[String]) -> String {
+    let mut h = format!("{METRICS_HEADER},task_reward,success_rate");
+    for n in term_names {
+        h.push_str(",task.");
+        h.push_str(n);
+    }
+    h
+}
 
 impl Metrics {
     fn csv_row(&self) -> String {
@@ -385,9 +453,11 @@ impl Metrics {
             self.physics_thread_s,
             self.network_s,
             self.update_s,
+            self.task_reward,
+            self.success_rate,
         ];
         let mut s = format!("{},{}", self.iteration, self.env_steps);
-        for x in v {
+        for x in v.iter().chain(&self.task_terms) {
             s.push(',');
             s.push_str(&format!("{x}"));
         }
@@ -462,14 +532,33 @@ impl Trainer {
         }
         tch::set_num_threads(cfg.torch_threads.max(1) as i32);
         let task = cfg.task()?;
-        let policy = match init {
+        if let Some(spec) = &cfg.spec
+            && spec.task() != task
+        {
+            return Err(TrainError::Invalid(format!(
+                "config: the spec {} is for {}, the run for {task}",
+                spec.source_name, spec.task
+            )));
+        }
+        if cfg.policy.task != task.name() {
+            return Err(TrainError::Invalid(format!(
+                "config: policy.task is {}, the run is for {task}",
+                cfg.policy.task
+            )));
+        }
+        let mut policy = match init {
             Some(p) => p,
             None => Policy::new(cfg.policy.clone(), cfg.seed as i64)?,
         };
-        let mut env = TrackingEnv::new(
-            task,
+        if let Some(spec) = &cfg.spec {
+            let [a, b] = spec.ponr_window_s;
+            policy.ponr_window_s = Some((a, b));
+        }
+        let mut env = TrackingEnv::with_scene(
+            &cfg.scene()?,
             reference,
             cfg.tracking,
+            cfg.reward_candidate()?,
             cfg.n_envs,
             cfg.threads,
             cfg.seed,
@@ -538,6 +627,9 @@ impl Trainer {
         let mut raw_reward_sum = 0.0f64;
         let mut episodes = Vec::new();
         let mut term_sum = [0.0; 4];
+        let k_terms = self.env.task_term_names().len();
+        let mut task_term_sum = vec![0.0f64; k_terms];
+        let mut task_reward_sum = 0.0f64;
         let collect = Instant::now();
         for t in 0..t_len {
             self.env.observations_into(&mut obs);
@@ -588,6 +680,13 @@ impl Trainer {
                 done_buf[t * n + i] = out.terminated[i] || out.truncated[i];
                 for (sum, term) in term_sum.iter_mut().zip(out.terms[i]) {
                     *sum += term;
+                }
+                task_reward_sum += f64::from(out.task_rewards[i]);
+                for (sum, v) in task_term_sum
+                    .iter_mut()
+                    .zip(&out.task_terms[i * k_terms..(i + 1) * k_terms])
+                {
+                    *sum += v;
                 }
             }
             episodes.extend(out.episodes);
@@ -707,6 +806,9 @@ impl Trainer {
             episode_length: episodes.iter().map(|e| e.steps as f64).sum::<f64>() / ne,
             fall_rate: episodes.iter().filter(|e| e.terminated).count() as f64 / ne,
             terms: term_sum.map(|s| s / total as f64),
+            task_reward: task_reward_sum / total as f64,
+            success_rate: episodes.iter().filter(|e| e.succeeded).count() as f64 / ne,
+            task_terms: task_term_sum.iter().map(|s| s / total as f64).collect(),
             policy_loss: acc[0] / count.max(1.0),
             value_loss: acc[1] / count.max(1.0),
             entropy: acc[2] / count.max(1.0),
@@ -920,8 +1022,8 @@ impl RunDir {
 }
 
 /// Write the metrics CSV and the curves PNG.
-pub fn write_metrics(run: &RunDir, metrics: &[Metrics]) -> Result<()> {
-    let mut s = String::from(METRICS_HEADER);
+pub fn write_metrics(run: &RunDir, metrics: &[Metrics], term_names: &[String]) -> Result<()> {
+    let mut s = metrics_header(term_names);
     s.push('\n');
     for m in metrics {
         s.push_str(&m.csv_row());
@@ -977,6 +1079,30 @@ pub fn write_metrics(run: &RunDir, metrics: &[Metrics]) -> Result<()> {
             vec![series("collection", &|m| m.env_steps_per_s, 7)],
         ),
     ];
+    let mut charts = charts;
+    if !term_names.is_empty() {
+        charts.push(chart(
+            "Task reward and success",
+            "value",
+            vec![
+                series("task reward", &|m| m.task_reward, 0),
+                series("success rate", &|m| m.success_rate, 2),
+            ],
+        ));
+        charts.push(chart(
+            "Task terms (mean value)",
+            "term",
+            (0..term_names.len())
+                .map(|k| {
+                    series(
+                        &term_names[k],
+                        &move |m: &Metrics| m.task_terms.get(k).copied().unwrap_or(0.0),
+                        k,
+                    )
+                })
+                .collect(),
+        ));
+    }
     plot::line_charts(&run.curves(), &charts, 2).map_err(|e| file_err(&run.curves(), e))
 }
 
@@ -995,12 +1121,16 @@ pub fn save(run: &RunDir, t: &Trainer) -> Result<()> {
     let path = run.checkpoint(t.iteration());
     write_atomic(&path, &ck.to_bytes()?)?;
     write_atomic(&run.resume(), &t.resume_bytes()?)?;
-    write_metrics(run, t.metrics())
+    write_metrics(run, t.metrics(), t.env.task_term_names())
 }
 
 /// Load a run's reference.
 pub fn load_reference(cfg: &TrainConfig) -> Result<Reference> {
-    let p = &cfg.reference;
+    read_reference(&cfg.reference)
+}
+
+/// Read a reference: a tracc reference file, or a 36-column G1 CSV at 30 fps (`.csv`).
+pub fn read_reference(p: &Path) -> Result<Reference> {
     if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
         motion::csv::read(p, 30.0, motion::ContactRule::default())
     } else {
@@ -1159,6 +1289,56 @@ mod tests {
         let mut t = Trainer::new(cfg, r, None).unwrap();
         let m = t.iterate().unwrap().clone();
         assert!(m.approx_kl.abs() < 1e-6 && m.clip_fraction == 0.0, "{m:?}");
+        let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
+    }
+
+    #[test]
+    fn a_run_with_a_spec_logs_one_column_per_task_term_and_carries_its_window() {
+        let (run, base) = setup("spec");
+        let mut spec = task::TaskSpec::bundled(Task::BoxJump).unwrap();
+        spec.ponr_window_s = [0.5, 0.8]; // inside the 1 s crouch
+        let mut cfg =
+            TrainConfig::preset(Preset::Tiny, Stage::Track, Task::BoxJump, &base.reference)
+                .with_spec(spec.clone());
+        cfg.threads = 1;
+        cfg.torch_threads = 1;
+        cfg.iterations = 1;
+        assert_eq!(
+            cfg.tracking.release,
+            crate::env::ReleaseTime::Uniform {
+                min_s: 0.5,
+                max_s: 0.8
+            }
+        );
+        let t = run_stage(&run, cfg, None, |_, _| {}).unwrap();
+        assert_eq!(t.policy.ponr_window_s, Some((0.5, 0.8)));
+        let csv = std::fs::read_to_string(run.metrics()).unwrap();
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let names: Vec<String> = spec.candidates[0]
+            .terms
+            .iter()
+            .map(|t| format!("task.{}", t.name))
+            .collect();
+        assert_eq!(&header[header.len() - names.len()..], names.as_slice());
+        assert!(header.contains(&"task_reward") && header.contains(&"success_rate"));
+        let row: Vec<f64> = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .map(|x| x.parse().unwrap())
+            .collect();
+        assert_eq!(row.len(), header.len());
+        // The robot stands before the box: the standing-height term pays, the box terms do not.
+        let col = |n: &str| row[header.iter().position(|h| *h == n).unwrap()];
+        assert!(col("task.standing_height") > 0.1, "{csv}");
+        assert_eq!(col("task.loaded_top_contact"), 0.0);
+        // A spec for another task is refused.
+        let mut wrong =
+            TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, &base.reference);
+        wrong.spec = Some(spec);
+        let e = Trainer::new(wrong, load_reference(&base).unwrap(), None).unwrap_err();
+        assert!(e.to_string().contains("is for box-jump"), "{e}");
         let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
     }
 }

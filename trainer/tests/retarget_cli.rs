@@ -135,6 +135,90 @@ fn the_real_gvhmr_clip_is_retargeted_and_placed_on_the_kick_pad() {
 }
 
 #[test]
+fn the_real_gvhmr_clip_keeps_planted_feet_on_the_floor_or_the_box_top_in_box_jump() {
+    let pt = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/motion/tennis_hmr4d_results.pt");
+    if !pt.is_file() {
+        eprintln!("note: {} is absent; skipped", pt.display());
+        return;
+    }
+    let d = common::tmp("retarget", "box_jump");
+    let (reference, report) = (d.join("bj.ref"), d.join("bj.json"));
+    let out = ok(&trainer(&[
+        "retarget",
+        s(&pt),
+        "--task",
+        "box-jump",
+        "-o",
+        s(&reference),
+        "--report",
+        s(&report),
+    ]));
+    eprintln!("{out}");
+    assert!(out.contains("planted feet on"), "{out}");
+    assert_eq!(Reference::load(&reference).unwrap().frames.len(), 312);
+    let j = json(&report);
+    assert_eq!(j["scene"], "box-jump");
+    assert_eq!(j["joint_limit_violations"], 0);
+    assert!(j["foot_penetration_max_mm"].as_f64().unwrap() < 1e-6);
+    // Heights above the surface under each foot. Measured here: 2.37 mean / 11.8 mm max
+    // (before scene-aware grounding: 4.89 / 21.75 mm, and no contact after 4.4 s).
+    assert!(j["planted_foot_height_mm"]["mean"].as_f64().unwrap() < 4.0);
+    assert!(j["planted_foot_height_mm"]["max"].as_f64().unwrap() < 16.0);
+    let planted_after = |j: &serde_json::Value| -> usize {
+        j["per_frame"]["contact"].as_array().unwrap()[132..]
+            .iter()
+            .map(|c| {
+                c.as_array()
+                    .unwrap()
+                    .iter()
+                    .filter(|b| b.as_bool().unwrap())
+                    .count()
+            })
+            .sum()
+    };
+    let after = planted_after(&j);
+    assert!(after > 150, "planted foot-frames after 4.4 s: {after}");
+    // Every planted foot-frame is on the floor or the box top, and all are counted.
+    let surfaces = j["planted_frames_by_surface"].as_object().unwrap();
+    assert!(
+        surfaces.keys().all(|k| k == "floor" || k == "box top"),
+        "{surfaces:?}"
+    );
+    let counted: u64 = surfaces.values().map(|v| v.as_u64().unwrap()).sum();
+    let contacts = &j["contact_frames"];
+    assert_eq!(
+        counted,
+        contacts[0].as_u64().unwrap() + contacts[1].as_u64().unwrap()
+    );
+    assert!(is_png(&d.join("bj.strip.png")));
+
+    // `--floor constant` still keeps one offset for the whole clip: the reconstruction's drift
+    // (0.13 m up over the clip) then lifts the late feet off every surface.
+    let (constant, constant_report) = (d.join("c.ref"), d.join("c.json"));
+    ok(&trainer(&[
+        "retarget",
+        s(&pt),
+        "--task",
+        "box-jump",
+        "--floor",
+        "constant",
+        "-o",
+        s(&constant),
+        "--report",
+        s(&constant_report),
+        "--no-figures",
+    ]));
+    let c = json(&constant_report);
+    assert!(
+        planted_after(&c) < after / 2,
+        "{} vs {after}",
+        planted_after(&c)
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
 fn bad_inputs_are_refused_by_name_and_leave_existing_outputs_alone() {
     let d = common::tmp("retarget", "bad");
     let out_ref = d.join("keep.ref");

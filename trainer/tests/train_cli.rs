@@ -122,13 +122,36 @@ fn track_eval_and_finetune_write_their_run_folders() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// The release times of a run's saved episodes (from its resume file).
+fn saved_release_times(run: &Path) -> Vec<Option<f64>> {
+    let bytes = std::fs::read(run.join("resume.safetensors")).expect("resume file");
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).expect("safetensors");
+    let meta = header.metadata().clone().expect("metadata");
+    let progress: serde_json::Value =
+        serde_json::from_str(&meta["progress"]).expect("progress JSON");
+    progress["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| e["tau_s"].as_f64())
+        .collect()
+}
+
 #[test]
-fn a_killed_run_resumes_to_the_same_parameters() {
+fn a_killed_run_with_release_times_resumes_to_the_same_parameters() {
     let d = common::tmp("train-cli", "kill");
+    // τ drawn per episode from [0.8, 1.6] s of the 2.5 s crouch, as the method's tracker.
     let args = |run: &Path| -> Vec<String> {
         TINY_TRACK
             .iter()
-            .chain(&["--iterations", "24", "--out", s(run)])
+            .chain(&[
+                "--release",
+                "uniform:0.8,1.6",
+                "--iterations",
+                "24",
+                "--out",
+                s(run),
+            ])
             .map(|x| x.to_string())
             .collect()
     };
@@ -166,6 +189,136 @@ fn a_killed_run_resumes_to_the_same_parameters() {
         params(&killed.join("checkpoints/iter_000024.safetensors")),
         params(&straight.join("checkpoints/iter_000024.safetensors")),
         "a killed and resumed run ended elsewhere than an uninterrupted one"
+    );
+    // τ is part of each episode's saved state, drawn per world within the window.
+    let taus: Vec<f64> = saved_release_times(&killed).into_iter().flatten().collect();
+    assert_eq!(taus.len(), 4, "every world has a release time");
+    assert!(taus.iter().all(|t| (0.8..=1.6).contains(t)), "{taus:?}");
+    assert!(
+        taus.windows(2).any(|w| w[0] != w[1]),
+        "drawn, not fixed: {taus:?}"
+    );
+    assert_eq!(saved_release_times(&killed), saved_release_times(&straight));
+    let cfg: serde_json::Value = json(&killed.join("config.json"));
+    assert_eq!(cfg["tracking"]["release"]["mode"], "uniform");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A bundled spec with its window moved into the 2.5 s crouch, written to `dir`.
+fn spec_for_the_crouch(dir: &Path, task: &str) -> std::path::PathBuf {
+    let text = task::spec::bundled_text(task.parse().expect("task name")).expect("bundled");
+    let moved: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("ponr_window_s") {
+                "ponr_window_s = [0.8, 1.2]".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let p = dir.join(format!("{task}.toml"));
+    std::fs::write(&p, moved).expect("write the spec");
+    p
+}
+
+#[test]
+fn eval_reports_success_survival_and_every_term_for_each_task() {
+    let d = common::tmp("train-cli", "eval-tasks");
+    for task in [
+        "kick-target",
+        "football",
+        "backflip",
+        "box-jump",
+        "handstand",
+        "log-walk",
+    ] {
+        let spec_path = spec_for_the_crouch(&d, task);
+        let spec = task::TaskSpec::load(&spec_path).unwrap();
+        let j = d.join(format!("{task}.json"));
+        let out = ok(&trainer(&[
+            "eval",
+            "scripted:zero",
+            "--spec",
+            s(&spec_path),
+            "--reference",
+            "crouch",
+            "--episodes",
+            "2",
+            "--tau",
+            "1.0",
+            "--json",
+            s(&j),
+        ]));
+        assert!(
+            out.contains("survival") && out.contains("success"),
+            "{task}: {out}"
+        );
+        let report: serde_json::Value = json(&j);
+        assert_eq!(report["task"], task);
+        assert_eq!(report["tau_s"], 1.0);
+        let horizon = 1.0 + spec.after_release_s();
+        assert!((report["horizon_s"].as_f64().unwrap() - horizon).abs() < 1e-9);
+        for key in ["success_rate", "survival_rate", "task_reward"] {
+            let v = report[key].as_f64().unwrap();
+            assert!(v.is_finite(), "{task}: {key} {v}");
+        }
+        // The scripted zero action cannot hold the G1 (the convention gains): nothing succeeds.
+        assert_eq!(report["success_rate"], 0.0, "{task}");
+        assert_eq!(report["survival_rate"], 0.0, "{task}: it falls");
+        let terms = report["task_terms"].as_array().unwrap();
+        assert_eq!(terms.len(), spec.candidates[0].terms.len(), "{task}");
+        for (t, want) in terms.iter().zip(&spec.candidates[0].terms) {
+            assert_eq!(t["name"], want.name.as_str());
+            let m = t["mean"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&m), "{task} {}: {m}", want.name);
+            assert!(
+                out.contains(&want.name),
+                "{task}: {} not printed",
+                want.name
+            );
+        }
+    }
+    // An untrained network through the same path, another candidate by name.
+    let spec_path = spec_for_the_crouch(&d, "box-jump");
+    let out = ok(&trainer(&[
+        "eval",
+        "untrained:0",
+        "--spec",
+        s(&spec_path),
+        "--candidate",
+        "soft-penalties",
+        "--reference",
+        "crouch",
+        "--preset",
+        "tiny",
+        "--episodes",
+        "2",
+    ]));
+    assert!(
+        out.contains("soft-penalties") && out.contains("τ = 1.000 s"),
+        "{out}"
+    );
+    // A window outside the clip is refused by file, line and field.
+    let out = trainer(&[
+        "track",
+        "--spec",
+        "kick-target",
+        "--reference",
+        "crouch",
+        "--preset",
+        "tiny",
+        "--out",
+        s(&d.join("refused")),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("<bundled kick-target>:")
+            && err.contains("ponr_window_s")
+            && err.contains("outside the clip"),
+        "{err}"
     );
     let _ = std::fs::remove_dir_all(&d);
 }
