@@ -222,25 +222,17 @@ impl Scene {
     pub fn support_surface_m(&self, xy_m: [f64; 2]) -> (f64, &'static str) {
         const FLOOR: (f64, &str) = (0.0, "floor");
         let [x, y] = xy_m;
+        // A box standing on the floor: its top over its footprint.
+        let top = |center: [f64; 2], h: [f64; 3], name: &'static str| {
+            if (x - center[0]).abs() <= h[0] && (y - center[1]).abs() <= h[1] {
+                (2.0 * h[2], name)
+            } else {
+                FLOOR
+            }
+        };
         match self {
-            Scene::BoxJump(b) => {
-                let [cx, cy] = b.box_center_xy_m;
-                let h = b.box_half_size_m;
-                if (x - cx).abs() <= h[0] && (y - cy).abs() <= h[1] {
-                    (2.0 * h[2], "box top")
-                } else {
-                    FLOOR
-                }
-            }
-            Scene::Handstand(hs) => {
-                let [cx, cy] = hs.patch_center_xy_m;
-                let h = hs.patch_half_size_m;
-                if (x - cx).abs() <= h[0] && (y - cy).abs() <= h[1] {
-                    (2.0 * h[2], "patch top")
-                } else {
-                    FLOOR
-                }
-            }
+            Scene::BoxJump(b) => top(b.box_center_xy_m, b.box_half_size_m, "box top"),
+            Scene::Handstand(hs) => top(hs.patch_center_xy_m, hs.patch_half_size_m, "patch top"),
             Scene::LogWalk(l) => {
                 let [sx, sy] = l.start_xy_m;
                 let dy = y - sy;

@@ -429,12 +429,9 @@ mod tests {
         (placed, rep)
     }
 
-    #[test]
-    fn a_human_stepping_up_plants_on_the_floor_then_on_the_box_top() {
-        let h = step_up_human(STEP_M, human_step_m(0.3));
-        let (placed, rep) = placed_in_box_jump(&h);
-        let rt = &placed.retargeted;
-        // Measured: 1.8 mean / 5.3 mm max (the IK's compromise while the other foot swings).
+    /// The step-up motion's planted feet: within 8 mm of the surface under them (measured
+    /// 5.3 mm), on the floor before the step and on the box top after it.
+    fn planted_on_the_floor_then_the_box_top(rep: &Report) {
         assert!(
             rep.planted_foot_height_mm.max < 8.0,
             "{:?}",
@@ -446,6 +443,15 @@ mod tests {
             "{:?}",
             rep.planted_frames_by_surface
         );
+    }
+
+    #[test]
+    fn a_human_stepping_up_plants_on_the_floor_then_on_the_box_top() {
+        let h = step_up_human(STEP_M, human_step_m(0.3));
+        let (placed, rep) = placed_in_box_jump(&h);
+        let rt = &placed.retargeted;
+        // Measured: 1.8 mean / 5.3 mm max (the IK's compromise while the other foot swings).
+        planted_on_the_floor_then_the_box_top(&rep);
         // Standing before the step: both feet planted on the floor; after it, on the box top.
         let heights = sole_heights(rt);
         for (range, surface) in [(0..25, "floor"), (95..130, "box top")] {
@@ -525,17 +531,7 @@ mod tests {
         eprintln!("{}", rep.table());
         assert!(placed.drift_removed_m > 0.08);
         assert!(rep.foot_penetration_max_mm < 1e-6);
-        assert!(
-            rep.planted_foot_height_mm.max < 8.0,
-            "{:?}",
-            rep.planted_foot_height_mm
-        );
-        let on = |s: &str| rep.planted_frames_by_surface.get(s).copied().unwrap_or(0);
-        assert!(
-            on("floor") > 80 && on("box top") > 100,
-            "{:?}",
-            rep.planted_frames_by_surface
-        );
+        planted_on_the_floor_then_the_box_top(&rep);
     }
 
     #[test]

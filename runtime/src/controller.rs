@@ -225,6 +225,15 @@ impl Controller {
         rec.safety = self.safety;
     }
 
+    /// The reference followed now: the caller's, else the standing pose taken at the first
+    /// state.
+    fn targets(&mut self, s: &LowState) -> ReferenceTargets {
+        let standing = *self
+            .reference
+            .get_or_insert_with(|| StandingReference::at(s));
+        self.external.unwrap_or(standing.targets)
+    }
+
     fn check_state(&mut self, s: &LowState, t_s: f64) {
         if let Some(group) = s.first_non_finite() {
             let code = match group {
@@ -239,12 +248,7 @@ impl Controller {
             self.damp(DampingReason::NoBaseEstimate);
             return;
         }
-        let standing = *self
-            .reference
-            .get_or_insert_with(|| StandingReference::at(s));
-        let reference_quat = self
-            .external
-            .map_or(standing.targets.root_quat_wxyz, |t| t.root_quat_wxyz);
+        let reference_quat = self.targets(s).root_quat_wxyz;
         let active = t_s < self.cfg.tau_s;
         if self.cfg.tilt_rule.is_fault(
             &s.imu.quat_wxyz.map(f64::from),
@@ -275,10 +279,7 @@ impl Controller {
         if task_obs.len() != l.task_dim() {
             return Err(DampingReason::TaskObservation);
         }
-        let standing = *self
-            .reference
-            .get_or_insert_with(|| StandingReference::at(s));
-        let targets = self.external.unwrap_or(standing.targets);
+        let targets = self.targets(s);
         let quat = s.imu.quat_wxyz.map(f64::from);
         let pelvis = s.base.pelvis_in_world_m.map(f64::from);
         let q: [f64; NUM_JOINTS] = core::array::from_fn(|i| f64::from(s.motors[i].q_rad));
