@@ -366,6 +366,19 @@ impl Reference {
         std::fs::rename(&tmp, path).map_err(io)
     }
 
+    /// Read a reference the pipeline exchanges: a tracc reference file, or a 36-column G1 CSV
+    /// (`.csv`, any case) at 30 fps with the default contact rule.
+    pub fn read_any(path: &Path) -> Result<Reference, MotionError> {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+        {
+            csv::read(path, 30.0, ContactRule::default())
+        } else {
+            Self::load(path)
+        }
+    }
+
     /// Read a reference file.
     pub fn load(path: &Path) -> Result<Reference, MotionError> {
         let bytes = std::fs::read(path).map_err(|source| MotionError::Io {

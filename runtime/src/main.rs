@@ -149,7 +149,11 @@ fn main() -> Result<()> {
 }
 
 fn run(args: &RunArgs) -> Result<()> {
-    let reference = args.reference.as_deref().map(load_reference).transpose()?;
+    let reference = args
+        .reference
+        .as_deref()
+        .map(motion::Reference::read_any)
+        .transpose()?;
     let policy_path = args.policy.as_ref().context("--policy is required")?;
     let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
     if policy.task() != args.task {
@@ -283,15 +287,6 @@ fn print_task(t: &TaskTracker) {
             events.join(", ")
         }
     );
-}
-
-/// A reference motion: a tracc reference file, or a 36-column G1 CSV at 30 fps (`.csv`).
-fn load_reference(path: &Path) -> Result<motion::Reference> {
-    Ok(if path.extension().is_some_and(|e| e == "csv") {
-        motion::csv::read(path, 30.0, motion::ContactRule::default())?
-    } else {
-        motion::Reference::load(path)?
-    })
 }
 
 /// The reference targets at controller time `t_s` (the frame at or before it; the last frame
@@ -429,7 +424,9 @@ fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>) ->
                 .unwrap_or_else(|| "none".into())
         );
     }
-    let reference = reference_path.map(load_reference).transpose()?;
+    let reference = reference_path
+        .map(motion::Reference::read_any)
+        .transpose()?;
     let task: Task = meta
         .task
         .parse()

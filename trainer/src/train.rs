@@ -1131,12 +1131,7 @@ pub fn load_reference(cfg: &TrainConfig) -> Result<Reference> {
 
 /// Read a reference: a tracc reference file, or a 36-column G1 CSV at 30 fps (`.csv`).
 pub fn read_reference(p: &Path) -> Result<Reference> {
-    if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
-        motion::csv::read(p, 30.0, motion::ContactRule::default())
-    } else {
-        Reference::load(p)
-    }
-    .map_err(|e| TrainError::Invalid(e.to_string()))
+    Reference::read_any(p).map_err(|e| TrainError::Invalid(e.to_string()))
 }
 
 /// Start a stage in `run` (or resume it when `run` holds a resume file), and run it to its
