@@ -15,4 +15,16 @@ pub fn main() {
             println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
         }
     }
+    // The CUDA libtorch (`cargo xtask setup --cuda`): nothing calls into libtorch_cuda by
+    // symbol (its kernels register themselves when it loads), so the default --as-needed would
+    // drop it and libtorch would see no GPU; keep it as a dependency of the executable.
+    if let Ok(dir) = std::env::var("DEP_TCH_LIBTORCH_LIB")
+        && std::path::Path::new(&dir)
+            .join("libtorch_cuda.so")
+            .is_file()
+    {
+        println!("cargo:rustc-link-arg=-Wl,--no-as-needed");
+        println!("cargo:rustc-link-arg=-ltorch_cuda");
+        println!("cargo:rustc-link-arg=-Wl,--as-needed");
+    }
 }

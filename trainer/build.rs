@@ -2,6 +2,9 @@
 //! ffmpeg and ffprobe are on PATH. `propose-task` reads videos through them; its video test is
 //! compiled as ignored, with the reason, where they are absent, so the suite counts it as
 //! skipped instead of passing it silently. (Installing ffmpeg later: `touch trainer/build.rs`.)
+//! Likewise `tracc_cuda`: the CUDA libtorch is installed (`cargo xtask setup --cuda`) and the
+//! machine has an NVIDIA device node; without both, the CUDA training tests are compiled as
+//! ignored with the reason.
 
 #[path = "../build/rpath.rs"]
 mod rpath;
@@ -18,5 +21,25 @@ fn main() {
     };
     if runs("ffmpeg") && runs("ffprobe") {
         println!("cargo:rustc-cfg=tracc_ffmpeg");
+    }
+    println!("cargo::rustc-check-cfg=cfg(tracc_cuda)");
+    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    let cuda_lib = std::env::var("LIBTORCH")
+        .map(|l| {
+            std::path::Path::new(&l)
+                .join("lib")
+                .join("libtorch_cuda.so")
+        })
+        .ok();
+    // The lib folder (always there after set-up): a missing file would rerun this every build.
+    if let Some(dir) = cuda_lib
+        .as_ref()
+        .and_then(|l| l.parent())
+        .filter(|d| d.is_dir())
+    {
+        println!("cargo:rerun-if-changed={}", dir.display());
+    }
+    if cuda_lib.is_some_and(|l| l.is_file()) && std::path::Path::new("/dev/nvidiactl").exists() {
+        println!("cargo:rustc-cfg=tracc_cuda");
     }
 }

@@ -1,10 +1,12 @@
 //! MJCF generation: the G1 and its six task scenes, from typed, parameterised descriptions.
 //!
-//! The generated XML is self-contained (no meshes, no includes). Physics runs at 240 Hz
-//! ([`crate::PHYSICS_DT_S`]) so the 30 Hz policy is an integer decimation of 8. Every actuator
-//! is a torque `motor` on one joint, in motor order, with `ctrlrange` = ±effort limit: the joint
-//! PD ([`crate::motor::pd_torque`]) is computed by the caller at physics rate and written to
-//! `ctrl`, like the G1's motor drivers.
+//! The generated XML is self-contained (no meshes, no includes). How the physics is integrated
+//! (rate, solver, sole colliders, actuation) is a [`Physics`]: the 30 Hz policy is always an
+//! integer decimation of the physics rate. With [`Actuation::Motor`] every actuator is a torque
+//! `motor` on one joint, in motor order, with `ctrlrange` = ±effort limit: the joint PD
+//! ([`crate::motor::pd_torque`]) is computed by the caller at physics rate and written to
+//! `ctrl`, like the G1's motor drivers. With [`Actuation::Position`] MuJoCo closes the same PD
+//! (convention gains, `forcerange` = ±effort limit) itself, its damping implicitly.
 //!
 //! Output is deterministic: floats are written with Rust's shortest round-trip formatting, so the
 //! same description always produces byte-identical XML that MuJoCo parses back to the same values.
@@ -13,9 +15,7 @@ use core::fmt::Write;
 
 pub use crate::task::{ObjectKind, Task, UnknownTask};
 
-use crate::{
-    BODIES, BodySpec, COLLIDERS, ColliderKind, JOINTS, PHYSICS_DT_S, ROOT_JOINT, SITES, Shape, pose,
-};
+use crate::{BODIES, BodySpec, COLLIDERS, ColliderKind, JOINTS, ROOT_JOINT, SITES, Shape, pose};
 
 /// Options for the robot part of a model.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,6 +24,8 @@ pub struct RobotOptions {
     pub joint_frictionloss_nm: f64,
     /// Whether robot links collide with each other (mjlab's full-collision set, with its excludes).
     pub self_collision: bool,
+    /// How the physics is integrated.
+    pub physics: Physics,
 }
 
 impl Default for RobotOptions {
@@ -31,7 +33,294 @@ impl Default for RobotOptions {
         Self {
             joint_frictionloss_nm: 0.1,
             self_collision: true,
+            physics: Physics::REFERENCE,
         }
+    }
+}
+
+impl RobotOptions {
+    /// The default robot under other physics.
+    pub fn with_physics(physics: Physics) -> Self {
+        Self {
+            physics,
+            ..Self::default()
+        }
+    }
+}
+
+/// MuJoCo's constraint solver (`<option solver>`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Solver {
+    /// Newton's method (quadratic convergence; MuJoCo's default).
+    Newton,
+    /// Conjugate gradient.
+    Cg,
+}
+
+/// MuJoCo's friction cone (`<option cone>`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Cone {
+    /// Pyramidal (MuJoCo's default): 2 × (condim − 1) edges per contact.
+    Pyramidal,
+    /// Elliptic: exact Coulomb cone, one constraint row per friction direction.
+    Elliptic,
+}
+
+/// Which of the 7 sole capsules per foot (the mjlab / menagerie set, `footK_collision`) the
+/// model keeps. A capsule lying on a plane makes 2 contacts, so standing costs 4 × (capsules per
+/// foot) contact points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Soles {
+    /// All 7 (28 contacts standing).
+    Seven,
+    /// The outer pair and the centre line, capsules 2, 4, 6 (12 contacts standing; the same
+    /// heel-to-toe length, 6 of the 7 capsules' ±18 mm of width without the two short toe tips
+    /// at ±26 mm).
+    Three,
+    /// The outer pair, capsules 2 and 6 (8 contacts standing; same support rectangle as
+    /// `Three`).
+    Two,
+}
+
+impl Soles {
+    /// Whether a foot collider of this name (`…_footK_collision`) is kept.
+    pub fn keeps(self, collider_name: &str) -> bool {
+        let k = collider_name
+            .split("foot")
+            .nth(1)
+            .and_then(|r| r.chars().next())
+            .and_then(|c| c.to_digit(10));
+        match (self, k) {
+            (Soles::Seven, _) | (_, None) => true,
+            (Soles::Three, Some(k)) => matches!(k, 2 | 4 | 6),
+            (Soles::Two, Some(k)) => matches!(k, 2 | 6),
+        }
+    }
+    /// Capsules per foot.
+    pub fn per_foot(self) -> usize {
+        match self {
+            Soles::Seven => 7,
+            Soles::Three => 3,
+            Soles::Two => 2,
+        }
+    }
+}
+
+/// Who closes the joint PD.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Actuation {
+    /// The caller evaluates the motor PD before every physics step and writes torques to
+    /// `motor` actuators (explicit in time, any gains per command: the G1's drivers).
+    Motor,
+    /// MuJoCo `position` actuators with the convention gains (`kp`, `kv`): `ctrl` is the joint
+    /// target and the damping is integrated implicitly (`implicitfast`), which stays stable at
+    /// lower physics rates. Only commands with the convention gains, no velocity target and no
+    /// feed-forward can be applied (the trainer's); the runtime's damping mode cannot.
+    Position,
+}
+
+/// How the physics is integrated. The trainer's choice and its measurement live with
+/// [`Physics::TRAINING`]; [`Physics::REFERENCE`] is the high-fidelity setting the runtime's
+/// simulator, the demo and the tests use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Physics {
+    /// Physics steps per 30 Hz control period (8: 240 Hz).
+    pub substeps: u32,
+    /// Constraint solver.
+    pub solver: Solver,
+    /// Solver iterations (`<option iterations>`).
+    pub iterations: u32,
+    /// Line-search iterations (`<option ls_iterations>`).
+    pub ls_iterations: u32,
+    /// Friction cone.
+    pub cone: Cone,
+    /// Sole colliders.
+    pub soles: Soles,
+    /// Who closes the PD.
+    pub actuation: Actuation,
+}
+
+impl Physics {
+    /// 240 Hz × 8, Newton 10 / 20 iterations, pyramidal cone, 7 sole capsules, explicit motor
+    /// PD: tracc's first setting, with which everything up to issue 10 was measured. The
+    /// explicit PD needs this rate for the stand's stiff support chain
+    /// ([`crate::motor::STAND_HOLD_STIFFNESS_SCALE`]: unstable at 180 Hz, measured).
+    pub const REFERENCE: Physics = Physics {
+        substeps: 8,
+        solver: Solver::Newton,
+        iterations: 10,
+        ls_iterations: 20,
+        cone: Cone::Pyramidal,
+        soles: Soles::Seven,
+        actuation: Actuation::Motor,
+    };
+
+    /// The trainer's physics, chosen by `trainer bench-sim --physics` on the training workload
+    /// (speed and fidelity; the table is in the README): 120 Hz × 4, Newton 4 / 8 iterations,
+    /// 2 capsules per sole, the PD as position servos. Measured here (2-core Xeon, 64 worlds,
+    /// 2 threads, the real clip's stumbling workload): 2.7× the reference's env steps per
+    /// second, open-loop replay within 2.5 mm of the reference physics over 0.5 s (chaos floor
+    /// 0.7 mm). Why each part: 120 Hz is where the explicit motor PD at the convention gains
+    /// goes unstable and the implicit servo damping does not; 2 sole capsules make 8 contacts
+    /// standing instead of 28 with the same heel-to-toe support; 4 / 8 iterations replay within
+    /// the chaos floor at 240 Hz. Not chosen: CG (3.5× but 126 mm off in 0.5 s), 90 Hz (3.4×,
+    /// 4.3 mm). The runtime's simulator keeps [`Physics::REFERENCE`] (its damping mode needs
+    /// motor torques), so every policy crosses from this physics to that one: `trainer eval
+    /// --physics reference` measures the crossing.
+    pub const TRAINING: Physics = Physics {
+        substeps: 4,
+        solver: Solver::Newton,
+        iterations: 4,
+        ls_iterations: 8,
+        cone: Cone::Pyramidal,
+        soles: Soles::Two,
+        actuation: Actuation::Position,
+    };
+
+    /// Physics time step, s.
+    pub fn dt_s(&self) -> f64 {
+        1.0 / (30.0 * self.substeps as f64)
+    }
+
+    /// Physics rate, Hz.
+    pub fn rate_hz(&self) -> u32 {
+        30 * self.substeps
+    }
+
+    /// A short name: the preset's (`reference`, `training`) or the settings as
+    /// [`Physics::parse`] reads them.
+    pub fn name(&self) -> String {
+        if *self == Physics::REFERENCE {
+            return "reference".into();
+        }
+        if *self == Physics::TRAINING {
+            return "training".into();
+        }
+        self.settings()
+    }
+
+    /// The settings as `key=value` pairs ([`Physics::parse`] reads them back).
+    pub fn settings(&self) -> String {
+        format!(
+            "hz={},solver={},iter={},ls={},cone={},soles={},act={}",
+            self.rate_hz(),
+            match self.solver {
+                Solver::Newton => "newton",
+                Solver::Cg => "cg",
+            },
+            self.iterations,
+            self.ls_iterations,
+            match self.cone {
+                Cone::Pyramidal => "pyramidal",
+                Cone::Elliptic => "elliptic",
+            },
+            self.soles.per_foot(),
+            match self.actuation {
+                Actuation::Motor => "motor",
+                Actuation::Position => "position",
+            }
+        )
+    }
+
+    /// Parse a preset name (`reference`, `training`) or comma-separated overrides of the
+    /// reference, e.g. `hz=120,iter=4,ls=8,soles=2,act=position` (keys: `hz` (a multiple of 30),
+    /// `solver` (newton|cg), `iter`, `ls`, `cone` (pyramidal|elliptic), `soles` (7|3|2), `act`
+    /// (motor|position)); a leading preset name may be overridden: `training,hz=240`.
+    pub fn parse(text: &str) -> Result<Physics, String> {
+        let mut p = Physics::REFERENCE;
+        for (i, item) in text.split(',').map(str::trim).enumerate() {
+            match item {
+                "reference" if i == 0 => p = Physics::REFERENCE,
+                "training" if i == 0 => p = Physics::TRAINING,
+                _ => {
+                    let (k, val) = item.split_once('=').ok_or_else(|| {
+                        format!("physics `{text}`: `{item}` is not a preset or key=value")
+                    })?;
+                    let num = |what: &str| {
+                        val.parse::<u32>().ok().filter(|&n| n > 0).ok_or_else(|| {
+                            format!("physics `{text}`: {what} `{val}` is not a positive integer")
+                        })
+                    };
+                    match k {
+                        "hz" => {
+                            let hz = num("hz")?;
+                            if hz % 30 != 0 {
+                                return Err(format!(
+                                    "physics `{text}`: hz={hz} is not a multiple of the 30 Hz control rate"
+                                ));
+                            }
+                            p.substeps = hz / 30;
+                        }
+                        "iter" => p.iterations = num("iter")?,
+                        "ls" => p.ls_iterations = num("ls")?,
+                        "solver" => {
+                            p.solver = match val {
+                                "newton" => Solver::Newton,
+                                "cg" => Solver::Cg,
+                                _ => {
+                                    return Err(format!(
+                                        "physics `{text}`: solver `{val}` is not newton|cg"
+                                    ));
+                                }
+                            }
+                        }
+                        "cone" => {
+                            p.cone = match val {
+                                "pyramidal" => Cone::Pyramidal,
+                                "elliptic" => Cone::Elliptic,
+                                _ => {
+                                    return Err(format!(
+                                        "physics `{text}`: cone `{val}` is not pyramidal|elliptic"
+                                    ));
+                                }
+                            }
+                        }
+                        "soles" => {
+                            p.soles = match val {
+                                "7" => Soles::Seven,
+                                "3" => Soles::Three,
+                                "2" => Soles::Two,
+                                _ => {
+                                    return Err(format!(
+                                        "physics `{text}`: soles `{val}` is not 7|3|2"
+                                    ));
+                                }
+                            }
+                        }
+                        "act" => {
+                            p.actuation = match val {
+                                "motor" => Actuation::Motor,
+                                "position" => Actuation::Position,
+                                _ => {
+                                    return Err(format!(
+                                        "physics `{text}`: act `{val}` is not motor|position"
+                                    ));
+                                }
+                            }
+                        }
+                        _ => return Err(format!("physics `{text}`: unknown key `{k}`")),
+                    }
+                }
+            }
+        }
+        Ok(p)
+    }
+
+    fn option_line(&self) -> String {
+        format!(
+            "<option timestep=\"{}\" integrator=\"implicitfast\" solver=\"{}\" cone=\"{}\" iterations=\"{}\" ls_iterations=\"{}\"/>",
+            self.dt_s(),
+            match self.solver {
+                Solver::Newton => "Newton",
+                Solver::Cg => "CG",
+            },
+            match self.cone {
+                Cone::Pyramidal => "pyramidal",
+                Cone::Elliptic => "elliptic",
+            },
+            self.iterations,
+            self.ls_iterations
+        )
     }
 }
 
@@ -270,10 +559,7 @@ impl Scene {
         ));
         x.indent += 1;
         x.line("<compiler angle=\"radian\" autolimits=\"true\"/>");
-        x.line(&format!(
-            "<option timestep=\"{}\" integrator=\"implicitfast\" cone=\"pyramidal\" iterations=\"10\" ls_iterations=\"20\"/>",
-            PHYSICS_DT_S
-        ));
+        x.line(&robot.physics.option_line());
 
         x.line("<asset>");
         x.indent += 1;
@@ -290,7 +576,7 @@ impl Scene {
         x.indent -= 1;
         x.line("</worldbody>");
         robot_contacts(&mut x, robot);
-        robot_actuators(&mut x);
+        robot_actuators(&mut x, robot.physics.actuation);
         robot_sensors(&mut x);
         let extra = self.object_qpos();
         x.line("<keyframe>");
@@ -520,7 +806,11 @@ fn robot_body(x: &mut Xml, index: usize, robot: &RobotOptions) {
     } else {
         "contype=\"2\" conaffinity=\"1\""
     };
-    for c in COLLIDERS.iter().filter(|c| c.body == index) {
+    for c in COLLIDERS
+        .iter()
+        .filter(|c| c.body == index)
+        .filter(|c| c.kind != ColliderKind::Foot || robot.physics.soles.keeps(c.name))
+    {
         let contact = match c.kind {
             ColliderKind::Foot => "condim=\"3\" priority=\"1\" friction=\"0.6 0.005 0.0001\"",
             ColliderKind::Hand => "condim=\"3\" priority=\"1\" friction=\"1 0.005 0.0001\"",
@@ -581,17 +871,28 @@ fn robot_contacts(x: &mut Xml, robot: &RobotOptions) {
     x.line("</contact>");
 }
 
-fn robot_actuators(x: &mut Xml) {
+fn robot_actuators(x: &mut Xml, actuation: Actuation) {
     x.line("<actuator>");
     x.indent += 1;
     for j in &JOINTS {
-        x.line(&format!(
-            "<motor name=\"{}\" joint=\"{}\" ctrlrange=\"{} {}\"/>",
-            actuator_name(j.name),
-            j.name,
-            -j.effort_limit_nm,
-            j.effort_limit_nm
-        ));
+        match actuation {
+            Actuation::Motor => x.line(&format!(
+                "<motor name=\"{}\" joint=\"{}\" ctrlrange=\"{} {}\"/>",
+                actuator_name(j.name),
+                j.name,
+                -j.effort_limit_nm,
+                j.effort_limit_nm
+            )),
+            Actuation::Position => x.line(&format!(
+                "<position name=\"{}\" joint=\"{}\" kp=\"{}\" kv=\"{}\" forcerange=\"{} {}\"/>",
+                actuator_name(j.name),
+                j.name,
+                j.kp(),
+                j.kd(),
+                -j.effort_limit_nm,
+                j.effort_limit_nm
+            )),
+        }
     }
     x.indent -= 1;
     x.line("</actuator>");
@@ -680,8 +981,66 @@ mod tests {
 
     #[test]
     fn floats_round_trip() {
-        let s = v(&[PHYSICS_DT_S, 0.1, -2.5307]);
+        let s = v(&[crate::PHYSICS_DT_S, 0.1, -2.5307]);
         let back: Vec<f64> = s.split(' ').map(|t| t.parse().unwrap()).collect();
-        assert_eq!(back, vec![PHYSICS_DT_S, 0.1, -2.5307]);
+        assert_eq!(back, vec![crate::PHYSICS_DT_S, 0.1, -2.5307]);
+    }
+
+    #[test]
+    fn physics_settings_round_trip_and_bad_ones_are_named() {
+        assert_eq!(Physics::REFERENCE.dt_s(), crate::PHYSICS_DT_S);
+        assert_eq!(Physics::REFERENCE.substeps as usize, crate::DECIMATION);
+        let p = Physics::parse("hz=120,iter=4,ls=8,soles=2,act=position,cone=elliptic,solver=cg")
+            .unwrap();
+        assert_eq!(p.substeps, 4);
+        assert_eq!(
+            (p.iterations, p.ls_iterations, p.soles, p.actuation),
+            (4, 8, Soles::Two, Actuation::Position)
+        );
+        assert_eq!((p.cone, p.solver), (Cone::Elliptic, Solver::Cg));
+        assert_eq!(Physics::parse(&p.settings()), Ok(p));
+        assert_eq!(Physics::parse(&p.name()), Ok(p));
+        assert_eq!(Physics::parse("reference"), Ok(Physics::REFERENCE));
+        assert_eq!(Physics::parse("training"), Ok(Physics::TRAINING));
+        assert_eq!(
+            Physics::parse(&Physics::TRAINING.name()),
+            Ok(Physics::TRAINING)
+        );
+        for bad in [
+            "hz=100",
+            "hz=0",
+            "iter=x",
+            "soles=5",
+            "act=torque",
+            "fast",
+            "speed=1",
+        ] {
+            let e = Physics::parse(bad).unwrap_err();
+            assert!(e.contains(bad.split('=').next().unwrap()), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn physics_settings_reach_the_xml() {
+        let p = Physics::parse("hz=120,iter=4,ls=8,soles=2,act=position").unwrap();
+        let x = Scene::Flat.to_mjcf(&RobotOptions::with_physics(p));
+        assert!(x.contains("timestep=\"0.008333333333333333\""));
+        assert!(x.contains("iterations=\"4\" ls_iterations=\"8\""));
+        // Soles 2 and 6 only, per foot; no other collider dropped.
+        let capsules = |x: &str| {
+            (1..=7)
+                .map(|k| x.matches(&format!("_foot{k}_collision")).count())
+                .sum::<usize>()
+        };
+        let soles = capsules(&x);
+        assert_eq!(soles, 4, "{soles} sole capsules");
+        assert!(x.contains("left_foot2_collision") && x.contains("right_foot6_collision"));
+        assert!(!x.contains("left_foot4_collision"));
+        assert_eq!(x.matches("<position ").count(), crate::NUM_JOINTS);
+        assert!(!x.contains("<motor "));
+        let r = Scene::Flat.to_mjcf(&RobotOptions::default());
+        assert_eq!(capsules(&r), 14);
+        assert_eq!(r.matches("<motor ").count(), crate::NUM_JOINTS);
+        assert!(r.contains("iterations=\"10\" ls_iterations=\"20\""));
     }
 }

@@ -12,7 +12,7 @@
 
 use std::sync::Arc;
 
-use g1_model::mjcf::{RobotOptions, Scene};
+use g1_model::mjcf::{Actuation, RobotOptions, Scene};
 use g1_model::motor::{MotorCommand, hold, pd_torque};
 use g1_model::{JOINTS, NUM_JOINTS};
 use mujoco::{Data, JointType, Model};
@@ -151,6 +151,10 @@ pub struct Layout {
     pub ctrl: [usize; NUM_JOINTS],
     /// Torque limit of each motor, N·m.
     pub effort_limit_nm: [f64; NUM_JOINTS],
+    /// Physics steps per 30 Hz control period (from the model's time step).
+    pub decimation: usize,
+    /// Who closes the PD: torque `motor`s (the caller's PD) or MuJoCo `position` actuators.
+    pub actuation: Actuation,
 }
 
 impl Layout {
@@ -172,6 +176,8 @@ impl Layout {
             dof: [0; NUM_JOINTS],
             ctrl: [0; NUM_JOINTS],
             effort_limit_nm: g1_model::effort_limits_nm(),
+            decimation: decimation_of(model.timestep_s())?,
+            actuation: Actuation::Motor,
         };
         for (i, spec) in JOINTS.iter().enumerate() {
             let j = model.joint_id(spec.name)?;
@@ -195,17 +201,54 @@ impl Layout {
                     spec.name
                 )));
             }
-            let (lo, hi) = model.actuator_ctrl_range(a)?;
-            if lo != -spec.effort_limit_nm || hi != spec.effort_limit_nm {
+            let (gain, bias) = model.actuator_gain_bias(a)?;
+            let position = bias[1] != 0.0;
+            if i == 0 && position {
+                layout.actuation = Actuation::Position;
+            }
+            if position != (layout.actuation == Actuation::Position) {
                 return Err(SimError::Layout(format!(
-                    "actuator of {} has ctrlrange [{lo}, {hi}], expected ±{}",
-                    spec.name, spec.effort_limit_nm
+                    "actuator of {} is a {} but the first one is not: mixed actuation",
+                    spec.name,
+                    if position { "position servo" } else { "motor" }
                 )));
+            }
+            if position {
+                // The convention gains, so that a command with them is the same PD.
+                let (kp, kd) = (spec.kp(), spec.kd());
+                let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+                if !(close(gain[0], kp) && close(bias[1], -kp) && close(bias[2], -kd)) {
+                    return Err(SimError::Layout(format!(
+                        "position actuator of {} has kp {} kv {}, expected the convention gains {kp} {kd}",
+                        spec.name, gain[0], -bias[2]
+                    )));
+                }
+            } else {
+                let (lo, hi) = model.actuator_ctrl_range(a)?;
+                if lo != -spec.effort_limit_nm || hi != spec.effort_limit_nm {
+                    return Err(SimError::Layout(format!(
+                        "actuator of {} has ctrlrange [{lo}, {hi}], expected ±{}",
+                        spec.name, spec.effort_limit_nm
+                    )));
+                }
             }
             layout.ctrl[i] = a;
         }
         Ok(layout)
     }
+}
+
+/// Physics steps per control period for a time step: 1/30 s must be an integer number of them
+/// (to 1e-12 s).
+pub fn decimation_of(timestep_s: f64) -> Result<usize> {
+    let n = (g1_model::CONTROL_DT_S / timestep_s).round();
+    if !(timestep_s > 0.0 && n >= 1.0 && (n * timestep_s - g1_model::CONTROL_DT_S).abs() < 1e-12) {
+        return Err(SimError::Layout(format!(
+            "timestep is {timestep_s} s, which does not divide the {} s control period",
+            g1_model::CONTROL_DT_S
+        )));
+    }
+    Ok(n as usize)
 }
 
 /// A compiled G1 scene and its layout, shareable across threads.
@@ -225,15 +268,9 @@ impl G1Sim {
         Ok(sim)
     }
 
-    /// Wrap an already compiled model (e.g. loaded from a user's MJCF file).
+    /// Wrap an already compiled model (e.g. loaded from a user's MJCF file). Its time step
+    /// must divide the 30 Hz control period exactly.
     pub fn from_model(model: Model) -> Result<G1Sim> {
-        if model.timestep_s() != g1_model::PHYSICS_DT_S {
-            return Err(SimError::Layout(format!(
-                "timestep is {} s, tracc's control decimation needs {} s (240 Hz)",
-                model.timestep_s(),
-                g1_model::PHYSICS_DT_S
-            )));
-        }
         let layout = Layout::of(&model)?;
         Ok(G1Sim {
             model: Arc::new(model),
@@ -260,6 +297,7 @@ impl G1Sim {
             data: Data::new(&self.model)?,
             layout: Arc::clone(&self.layout),
             cmd: hold(&state.q_rad),
+            cmd_unservable: None,
         };
         w.reset(state)?;
         Ok(w)
@@ -272,6 +310,8 @@ pub struct World {
     data: Data,
     layout: Arc<Layout>,
     cmd: [MotorCommand; NUM_JOINTS],
+    /// Under position actuation: the first joint whose command the servos cannot apply.
+    cmd_unservable: Option<usize>,
 }
 
 impl World {
@@ -287,9 +327,33 @@ impl World {
     pub fn command(&self) -> &[MotorCommand; NUM_JOINTS] {
         &self.cmd
     }
-    /// Set the motor commands held until the next call.
+    /// Set the motor commands held until the next call. Under [`Actuation::Position`] only
+    /// commands with the convention gains, no velocity target and no feed-forward can be
+    /// applied; the next step fails naming the joint of any other.
     pub fn set_command(&mut self, cmd: &[MotorCommand; NUM_JOINTS]) {
         self.cmd = *cmd;
+        self.cmd_unservable = match self.layout.actuation {
+            Actuation::Motor => None,
+            Actuation::Position => cmd.iter().zip(&JOINTS).position(|(c, j)| {
+                !(c.kp == j.kp()
+                    && c.kd == j.kd()
+                    && c.dq_target_rad_s == 0.0
+                    && c.tau_ff_nm == 0.0)
+            }),
+        };
+    }
+
+    /// Physics steps per 30 Hz control period.
+    pub fn decimation(&self) -> usize {
+        self.layout.decimation
+    }
+
+    /// Advance one control period (all its physics steps) with `observer` seeing each.
+    pub fn step_control_observed<O: SubstepObserver + ?Sized>(
+        &mut self,
+        observer: &mut O,
+    ) -> Result<()> {
+        self.step_observed(self.layout.decimation, observer)
     }
 
     /// Reset the physics (time 0, no warm start) to a robot state; the motors hold its joint
@@ -355,13 +419,34 @@ impl World {
 
     /// The motor torques applied in the last physics step, motor order, N·m.
     pub fn applied_torques_nm(&self) -> [f64; NUM_JOINTS] {
-        let ctrl = self.data.ctrl();
-        core::array::from_fn(|i| ctrl[self.layout.ctrl[i]])
+        let force = match self.layout.actuation {
+            Actuation::Motor => self.data.ctrl(),
+            Actuation::Position => self.data.actuator_force(),
+        };
+        core::array::from_fn(|i| force[self.layout.ctrl[i]])
     }
 
-    /// Write the motor PD torques for the current joint state into `ctrl`.
-    fn apply_motor_pd(&mut self) {
+    /// Write the motor PD torques for the current joint state into `ctrl` (position servos:
+    /// the joint targets).
+    fn apply_motor_pd(&mut self) -> Result<()> {
         let l = &self.layout;
+        if l.actuation == Actuation::Position {
+            if let Some(i) = self.cmd_unservable {
+                return Err(SimError::Invalid(format!(
+                    "{}: position actuators apply only the convention gains with no velocity target or feed-forward (command kp {} kd {} dq* {} τff {})",
+                    JOINTS[i].name,
+                    self.cmd[i].kp,
+                    self.cmd[i].kd,
+                    self.cmd[i].dq_target_rad_s,
+                    self.cmd[i].tau_ff_nm
+                )));
+            }
+            let ctrl = self.data.ctrl_mut();
+            for i in 0..NUM_JOINTS {
+                ctrl[l.ctrl[i]] = self.cmd[i].q_target_rad;
+            }
+            return Ok(());
+        }
         let mut tau = [0.0; NUM_JOINTS];
         {
             let qpos = self.data.qpos();
@@ -379,6 +464,7 @@ impl World {
         for i in 0..NUM_JOINTS {
             ctrl[l.ctrl[i]] = tau[i];
         }
+        Ok(())
     }
 
     /// Advance `n` physics steps, evaluating the motor PD before each.
@@ -397,7 +483,7 @@ impl World {
         observer: &mut O,
     ) -> Result<()> {
         for _ in 0..n {
-            self.apply_motor_pd();
+            self.apply_motor_pd()?;
             self.data.step()?;
             observer.after_substep(self)?;
         }
@@ -565,9 +651,9 @@ impl BatchSim {
         }
     }
 
-    /// Advance one control period (8 physics steps at 240 Hz = 1/30 s).
+    /// Advance one control period (1/30 s: 8 physics steps at 240 Hz).
     pub fn step_control(&mut self) -> Result<()> {
-        self.step(g1_model::DECIMATION)
+        self.step(self.sim.layout.decimation)
     }
 
     /// Reset world `i` to a state.
@@ -651,10 +737,162 @@ mod tests {
         cmd[0].q_target_rad += 100.0; // far beyond: saturates
         cmd[1].tau_ff_nm = 1.5;
         w.set_command(&cmd);
-        w.apply_motor_pd();
+        w.apply_motor_pd().expect("pd");
         let l = sim.layout();
         assert_eq!(w.data().ctrl()[l.ctrl[0]], JOINTS[0].effort_limit_nm);
         assert_eq!(w.data().ctrl()[l.ctrl[1]], 1.5);
+    }
+
+    #[test]
+    fn decimation_follows_the_time_step_and_refuses_odd_ones() {
+        assert_eq!(decimation_of(1.0 / 240.0).unwrap(), 8);
+        assert_eq!(decimation_of(1.0 / 120.0).unwrap(), 4);
+        assert_eq!(decimation_of(1.0 / 30.0).unwrap(), 1);
+        for bad in [1.0 / 100.0, 0.0, -1.0 / 240.0, 0.1] {
+            let e = decimation_of(bad).unwrap_err().to_string();
+            assert!(e.contains("does not divide"), "{bad}: {e}");
+        }
+        let p = g1_model::mjcf::Physics::parse("hz=120").unwrap();
+        let sim = G1Sim::from_scene(&Scene::Flat, &RobotOptions::with_physics(p)).expect("scene");
+        assert_eq!(sim.layout().decimation, 4);
+        let w = sim
+            .world(&RobotState::at_rest(&DEFAULT_STANDING))
+            .expect("world");
+        assert_eq!(w.decimation(), 4);
+    }
+
+    /// Position servos close the same PD as the motor law: from the same state, one physics
+    /// step under each applies the same actuator torque (the servo's damping is integrated
+    /// implicitly, so the states after the step differ).
+    #[test]
+    fn position_servos_apply_the_motor_law_and_refuse_other_commands() {
+        use g1_model::mjcf::{Actuation, Physics};
+        let servo = Physics {
+            actuation: Actuation::Position,
+            ..Physics::REFERENCE
+        };
+        let a = G1Sim::from_scene(&Scene::Flat, &RobotOptions::default()).expect("motor");
+        let b = G1Sim::from_scene(&Scene::Flat, &RobotOptions::with_physics(servo)).expect("servo");
+        assert_eq!(b.layout().actuation, Actuation::Position);
+        let mut s = RobotState::at_rest(&DEFAULT_STANDING);
+        for (i, (q, dq)) in s.q_rad.iter_mut().zip(&mut s.dq_rad_s).enumerate() {
+            *q += 0.05 * (i as f64).sin();
+            *dq = 0.3 * (i as f64).cos();
+        }
+        let target = DEFAULT_STANDING.q_rad;
+        let (mut wa, mut wb) = (a.world(&s).expect("a"), b.world(&s).expect("b"));
+        wa.set_command(&hold(&target));
+        wb.set_command(&hold(&target));
+        wa.step(1).expect("a step");
+        wb.step(1).expect("b step");
+        let (ta, tb) = (wa.applied_torques_nm(), wb.applied_torques_nm());
+        for i in 0..NUM_JOINTS {
+            let expect = pd_torque(
+                &hold(&target)[i],
+                s.q_rad[i],
+                s.dq_rad_s[i],
+                JOINTS[i].effort_limit_nm,
+            );
+            assert!(
+                (ta[i] - expect).abs() < 1e-9,
+                "motor {i}: {} vs {expect}",
+                ta[i]
+            );
+            assert!(
+                (tb[i] - expect).abs() < 1e-9,
+                "servo {i}: {} vs {expect}",
+                tb[i]
+            );
+        }
+        // Any other command is refused by name at the next step.
+        let mut cmd = hold(&target);
+        cmd[3].kp *= 2.0;
+        wb.set_command(&cmd);
+        let e = wb.step(1).unwrap_err().to_string();
+        assert!(
+            e.contains(JOINTS[3].name) && e.contains("convention gains"),
+            "{e}"
+        );
+        let mut damp = hold(&target);
+        damp[0].tau_ff_nm = 1.0;
+        wb.set_command(&damp);
+        assert!(wb.step(1).is_err());
+        wb.set_command(&hold(&target));
+        wb.step(1).expect("a convention command steps again");
+    }
+
+    /// Why the training physics uses position servos at 120 Hz: in zero gravity, lifted clear
+    /// of the floor and started 0.2 rad off its targets, the robot under the explicit motor PD
+    /// at the convention gains settles at 150 Hz but oscillates at 120 Hz (the damping term
+    /// kd·Δt/I of the lightest joints passes the explicit limit), while the servos, whose damping
+    /// MuJoCo integrates implicitly, settle at 120 Hz.
+    #[test]
+    fn explicit_pd_oscillates_at_120_hz_where_servos_settle() {
+        use g1_model::mjcf::{Actuation, Physics};
+        let max_speed_in_second_second = |hz: u32, actuation: Actuation| -> f64 {
+            let p = Physics {
+                substeps: hz / 30,
+                actuation,
+                ..Physics::REFERENCE
+            };
+            let xml = Scene::Flat
+                .to_mjcf(&RobotOptions {
+                    self_collision: false,
+                    ..RobotOptions::with_physics(p)
+                })
+                .replacen("<option ", "<option gravity=\"0 0 0\" ", 1);
+            let sim = G1Sim::from_model(Model::from_xml_str(&xml).expect("model")).expect("sim");
+            let mut s = RobotState::at_rest(&DEFAULT_STANDING);
+            s.pelvis_in_world_m[2] += 1.0;
+            let target = s.q_rad;
+            for (i, (q, spec)) in s.q_rad.iter_mut().zip(&JOINTS).enumerate() {
+                *q = spec.clamp_q(*q + 0.2 * (i as f64).sin());
+            }
+            let mut w = sim.world(&s).expect("world");
+            w.set_command(&hold(&target));
+            w.step(hz as usize).expect("first second");
+            let mut fastest: f64 = 0.0;
+            for _ in 0..hz {
+                w.step(1).expect("step");
+                fastest = w
+                    .state()
+                    .dq_rad_s
+                    .iter()
+                    .fold(fastest, |a, v| a.max(v.abs()));
+            }
+            fastest
+        };
+        let motor_150 = max_speed_in_second_second(150, Actuation::Motor);
+        let motor_120 = max_speed_in_second_second(120, Actuation::Motor);
+        let servo_120 = max_speed_in_second_second(120, Actuation::Position);
+        assert!(motor_150 < 1.0, "motor PD at 150 Hz: {motor_150} rad/s");
+        assert!(servo_120 < 1.0, "servos at 120 Hz: {servo_120} rad/s");
+        assert!(motor_120 > 10.0, "motor PD at 120 Hz: {motor_120} rad/s");
+    }
+
+    #[test]
+    fn reduced_soles_stand_on_fewer_contacts() {
+        use g1_model::mjcf::{Physics, Soles};
+        let two = Physics {
+            soles: Soles::Two,
+            ..Physics::REFERENCE
+        };
+        let sim = G1Sim::from_scene(&Scene::Flat, &RobotOptions::with_physics(two)).expect("scene");
+        let state = RobotState::at_rest(&DEFAULT_STANDING);
+        let mut w = sim.world(&state).expect("world");
+        let r = stand_trial(
+            &mut w,
+            &state,
+            &g1_model::motor::stand_hold(&state.q_rad),
+            3.0,
+            |_, _| {},
+        )
+        .expect("stand");
+        assert_eq!(r.sole_contacts_at_end, 8, "2 capsules × 2 ends × 2 feet");
+        assert!(
+            r.max_height_deviation_m < 0.01 && r.min_uprightness > 0.99,
+            "{r:?}"
+        );
     }
 
     #[test]
@@ -720,13 +958,13 @@ pub fn stand_trial_observed<O: SubstepObserver + ?Sized>(
     let mut max_tau: f64 = 0.0;
     let layout = Arc::clone(&world.layout);
     for k in 0..steps {
-        world.step_observed(g1_model::DECIMATION, observer)?;
+        world.step_control_observed(observer)?;
         let s = world.state();
         max_dev = max_dev.max((s.pelvis_in_world_m[2] - z0).abs());
         min_up = min_up.min(s.uprightness());
-        let ctrl = world.data().ctrl();
-        for i in 0..NUM_JOINTS {
-            max_tau = max_tau.max(ctrl[layout.ctrl[i]].abs() / layout.effort_limit_nm[i]);
+        let tau = world.applied_torques_nm();
+        for (t, limit) in tau.iter().zip(&layout.effort_limit_nm) {
+            max_tau = max_tau.max(t.abs() / limit);
         }
         on_control_step(k, &s);
     }

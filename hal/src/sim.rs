@@ -9,10 +9,10 @@
 //! tracker) sees the world after each of the 8 physics steps of a command, so events between
 //! two control ticks are not missed; [`SimHal::with_observer`] attaches it.
 
+use g1_model::NUM_JOINTS;
 use g1_model::mjcf::{RobotOptions, Scene};
 use g1_model::motor::MotorCommand as SimMotorCommand;
 use g1_model::pose::DEFAULT_STANDING;
-use g1_model::{DECIMATION, NUM_JOINTS};
 use g1_sim::{G1Sim, RobotState, SubstepObserver, World};
 
 use crate::{Hal, HalError, LowCommand, LowState, Mode};
@@ -145,7 +145,7 @@ impl<O: SubstepObserver> Hal for SimHal<O> {
         });
         self.world.set_command(&motors);
         self.world
-            .step_observed(DECIMATION, &mut self.observer)
+            .step_control_observed(&mut self.observer)
             .map_err(|_| HalError::Backend)?;
         self.tick += 1;
         Ok(())

@@ -542,6 +542,18 @@ impl Model {
         let r = unsafe { view(self.raw().actuator_ctrlrange.add(2 * actuator), 2) };
         Ok((r[0], r[1]))
     }
+    /// The first three gain and bias parameters of an actuator (`actuator_gainprm`,
+    /// `actuator_biasprm`): force = gain₀·ctrl + bias₀ + bias₁·length + bias₂·velocity for
+    /// the affine actuators (a `position` actuator: gain = (kp, 0, 0), bias = (0, −kp, −kv)).
+    pub fn actuator_gain_bias(&self, actuator: usize) -> Result<([f64; 3], [f64; 3])> {
+        self.check("actuator", actuator, self.nu())?;
+        let (ng, nb) = (sys::mjNGAIN as usize, sys::mjNBIAS as usize);
+        // SAFETY: mjNGAIN / mjNBIAS numbers per actuator.
+        let g = unsafe { view(self.raw().actuator_gainprm.add(ng * actuator), 3) };
+        // SAFETY: as above.
+        let b = unsafe { view(self.raw().actuator_biasprm.add(nb * actuator), 3) };
+        Ok(([g[0], g[1], g[2]], [b[0], b[1], b[2]]))
+    }
     /// `(address, dimension)` of a sensor in `sensordata`.
     pub fn sensor_slot(&self, sensor: usize) -> Result<(usize, usize)> {
         self.check("sensor", sensor, self.nsensor())?;

@@ -152,6 +152,11 @@ impl Sampler {
         };
         set("floor", GeomRole::Floor)?;
         for c in &COLLIDERS {
+            // Reduced sole sets (`g1_model::mjcf::Soles`) keep some of the 7 capsules per foot;
+            // at least one per foot is required below.
+            if c.kind == ColliderKind::Foot && model.geom_id(c.name).is_err() {
+                continue;
+            }
             let left = c.name.starts_with("left_");
             let role = match c.kind {
                 ColliderKind::Foot if left => GeomRole::Part(Part::LeftFoot),
@@ -177,6 +182,13 @@ impl Sampler {
             Task::Handstand => set("hand_patch", GeomRole::Object)?,
             Task::LogWalk => set("log", GeomRole::Object)?,
             Task::Flat | Task::Backflip => {}
+        }
+        for foot in [Part::LeftFoot, Part::RightFoot] {
+            if !roles.contains(&GeomRole::Part(foot)) {
+                return Err(SimError::Layout(format!(
+                    "no sole collider of the {foot:?} in the model"
+                )));
+            }
         }
         let ball = if task == Task::Football {
             let j = model.joint_id("ball_joint")?;

@@ -71,9 +71,7 @@ fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
         let mut q = [0.0; NUM_JOINTS];
         contract::action_to_targets(&action, &mut q).expect("targets");
         world.set_command(&g1_model::motor::stand_hold(&q));
-        world
-            .step_observed(g1_model::DECIMATION, &mut tracker)
-            .expect("step");
+        world.step_control_observed(&mut tracker).expect("step");
         let s = world.state();
         let d = world.data();
         let p = s.proprio(prev_action);

@@ -30,6 +30,26 @@ pub struct Args {
     /// Thread counts.
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     threads: Vec<usize>,
+    /// Physics candidates for the speed-and-fidelity table, `;`-separated (each a preset name
+    /// or `key=value,…` overrides of the reference: see `g1_model::mjcf::Physics::parse`).
+    #[arg(long, default_value = "reference;training")]
+    physics: String,
+    /// Reference for the candidates' training workload and replay (default: the synthetic
+    /// crouch, 4 s).
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// Task scene of that reference.
+    #[arg(long, default_value = "flat")]
+    task: g1_model::mjcf::Task,
+    /// Worlds and threads of the candidates' table and the rollout peer.
+    #[arg(long, default_value_t = 64)]
+    candidate_worlds: usize,
+    /// Threads of the candidates' table and the rollout peer.
+    #[arg(long, default_value_t = 2)]
+    candidate_threads: usize,
+    /// Only the candidates' table and the rollout peer.
+    #[arg(long)]
+    physics_only: bool,
 }
 
 const EPISODE_PHYSICS_STEPS: usize = 2400;
@@ -213,6 +233,28 @@ pub fn run(args: &Args) -> Result<()> {
             .unwrap_or(1),
         args.seconds
     );
+
+    let candidates = args
+        .physics
+        .split(';')
+        .map(|p| g1_model::mjcf::Physics::parse(p.trim()).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    let reference = match &args.reference {
+        Some(p) => trainer::train::read_reference(p)?,
+        None => motion::synthetic::crouch(4.0, 0.15, 30.0)?,
+    };
+    let w = crate::bench_physics::Workload {
+        worlds: args.candidate_worlds,
+        threads: args.candidate_threads,
+        seconds: args.seconds,
+    };
+    crate::bench_physics::candidates(&candidates, &Scene::default_for(args.task), &reference, &w)?;
+    crate::bench_physics::rollout_peer(args.python.as_deref(), &candidates, &w, &dir)?;
+    if args.physics_only {
+        let _ = std::fs::remove_dir_all(&dir);
+        return Ok(());
+    }
+    println!();
 
     let mut rows = Vec::new();
     let raw_held = raw(&sim, &state, false, args.seconds)?;

@@ -1,7 +1,9 @@
 //! The tracking environment: N G1 worlds in a task scene following one reference motion.
 //!
-//! Control runs at 30 Hz over physics at 240 Hz with the robot's motor PD
-//! ([`g1_sim::BatchSim`]); observations are assembled by the shared contract
+//! Control runs at 30 Hz over the physics of [`TrackingConfig::physics`] (by default
+//! [`g1_model::mjcf::Physics::TRAINING`]: 120 Hz with the convention-gain PD as position servos;
+//! [`g1_model::mjcf::Physics::REFERENCE`] is the runtime's 240 Hz explicit motor PD) on
+//! [`g1_sim::BatchSim`]; observations are assembled by the shared contract
 //! ([`g1_model::contract::write_observation`], the same function the runtime's controller
 //! calls), actions become joint-position targets by [`g1_model::contract::action_to_targets`]
 //! and motor commands with the convention gains ([`g1_model::motor::hold`]), as on the robot.
@@ -37,7 +39,7 @@ use g1_model::contract::{
     self, Layout, ReferenceClock, ReferenceTargets, TiltRule, action_to_targets,
 };
 use g1_model::kinematics::{Frame, hands_feet};
-use g1_model::mjcf::{RobotOptions, Scene, Task};
+use g1_model::mjcf::{Physics, RobotOptions, Scene, Task};
 use g1_sim::{BatchSim, G1Sim, RobotState, World};
 use motion::Reference;
 use rand::Rng;
@@ -54,8 +56,95 @@ pub const TERMS: [&str; 4] = ["pose", "velocity", "end_effector", "root"];
 pub enum ResetMode {
     /// Reference-state init: a frame drawn uniformly from the usable prefix.
     ReferenceStateInit,
+    /// Reference-state init weighted by where episodes fail ([`AdaptiveStarts`]).
+    AdaptiveStateInit,
     /// The first reference frame only.
     FirstFrame,
+}
+
+/// Failure-weighted start sampling, as motion-tracking trainers do (BeyondMimic's adaptive
+/// sampling, in a simple form): the reference is cut into bins of [`AdaptiveStarts::BIN_S`];
+/// every termination adds a failure to the bin it happened in and, decaying by
+/// [`AdaptiveStarts::KERNEL`], to the bins before it (start a little before where it goes
+/// wrong); counts decay by [`AdaptiveStarts::DECAY`] per env step so the weights follow the
+/// policy. A start bin is drawn with probability
+/// `UNIFORM_MIX / bins + (1 − UNIFORM_MIX) · failures / Σ failures` over the usable prefix, then a
+/// frame uniformly inside it. The counts are updated between env steps, in world order, so the
+/// draws do not depend on the thread count; they are saved in the resume file.
+///
+/// Chosen: 1/3 s bins (10 frames at 30 fps: a motion phase, not a frame), a 1 s backward kernel
+/// (0.6 per bin), a half-life of about 5 PPO iterations of 32 steps (0.996 per step) and 20 %
+/// uniform so that mastered parts are still revisited.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdaptiveStarts {
+    failures: Vec<f64>,
+}
+
+impl AdaptiveStarts {
+    /// Bin width, s.
+    pub const BIN_S: f64 = 1.0 / 3.0;
+    /// Weight of a failure in the bins before it: the bin itself, one before, …
+    pub const KERNEL: [f64; 3] = [1.0, 0.6, 0.36];
+    /// Decay of the counts per env step.
+    pub const DECAY: f64 = 0.996;
+    /// Share of the uniform draw.
+    pub const UNIFORM_MIX: f64 = 0.2;
+
+    fn new(duration_s: f64) -> Self {
+        let bins = (duration_s / Self::BIN_S).ceil().max(1.0) as usize;
+        AdaptiveStarts {
+            failures: vec![0.0; bins],
+        }
+    }
+
+    /// The failure weight of each bin.
+    pub fn failures(&self) -> &[f64] {
+        &self.failures
+    }
+
+    fn decay(&mut self) {
+        self.failures.iter_mut().for_each(|f| *f *= Self::DECAY);
+    }
+
+    fn add_failure(&mut self, t_s: f64) {
+        let b = ((t_s / Self::BIN_S) as usize).min(self.failures.len() - 1);
+        for (k, w) in Self::KERNEL.iter().enumerate() {
+            if let Some(i) = b.checked_sub(k) {
+                self.failures[i] += w;
+            }
+        }
+    }
+
+    /// Draw a start frame index in `0..=last_frame` (frames at `fps`).
+    fn draw(&self, rng: &mut ChaCha8Rng, last_frame: u64, fps: f64) -> u64 {
+        let frames_per_bin = Self::BIN_S * fps;
+        let bins = (((last_frame + 1) as f64 / frames_per_bin).ceil() as usize)
+            .clamp(1, self.failures.len());
+        let used = &self.failures[..bins];
+        let total: f64 = used.iter().sum();
+        let weight = |i: usize| {
+            if total > 0.0 {
+                Self::UNIFORM_MIX / bins as f64 + (1.0 - Self::UNIFORM_MIX) * used[i] / total
+            } else {
+                1.0 / bins as f64
+            }
+        };
+        let mut u: f64 = rng.random_range(0.0..1.0);
+        let mut bin = bins - 1;
+        for i in 0..bins {
+            let w = weight(i);
+            if u < w {
+                bin = i;
+                break;
+            }
+            u -= w;
+        }
+        let lo = (bin as f64 * frames_per_bin).ceil() as u64;
+        let hi = ((((bin + 1) as f64 * frames_per_bin).ceil() as u64).saturating_sub(1))
+            .min(last_frame)
+            .max(lo.min(last_frame));
+        rng.random_range(lo.min(last_frame)..=hi)
+    }
 }
 
 /// When the reference is released (τ), per episode.
@@ -153,6 +242,24 @@ mod tilt_serde {
     }
 }
 
+mod physics_serde {
+    use g1_model::mjcf::Physics;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(p: &Physics, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&p.settings())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Physics, D::Error> {
+        let text = String::deserialize(d)?;
+        Physics::parse(&text).map_err(serde::de::Error::custom)
+    }
+}
+
+fn default_physics() -> Physics {
+    Physics::TRAINING
+}
+
 /// Tracking reward and episode settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrackingConfig {
@@ -185,6 +292,10 @@ pub struct TrackingConfig {
     pub tilt_rule: Option<TiltRule>,
     /// Half-width of the uniform joint-angle noise added at each reset, rad.
     pub reset_noise_rad: f64,
+    /// The physics the worlds integrate with (stored as its settings, so a run folder
+    /// records exactly what it trained under).
+    #[serde(default = "default_physics", with = "physics_serde")]
+    pub physics: Physics,
 }
 
 impl Default for TrackingConfig {
@@ -202,6 +313,7 @@ impl Default for TrackingConfig {
             after_release_s: TRACK_POST_RELEASE_S,
             tilt_rule: None,
             reset_noise_rad: 0.02,
+            physics: Physics::TRAINING,
         }
     }
 }
@@ -512,7 +624,7 @@ impl TrackingEnv {
         }
         cfg.validate(reference.duration_s())
             .map_err(|e| EnvError::Invalid(format!("{}: {e}", reference.source)))?;
-        let sim = G1Sim::from_scene(scene, &RobotOptions::default())?;
+        let sim = G1Sim::from_scene(scene, &RobotOptions::with_physics(cfg.physics))?;
         let task = scene.task();
         let layout = Layout::new(task);
         let first = reset_state(&reference, 0.0);
@@ -557,6 +669,7 @@ impl TrackingEnv {
         Ok(TrackingEnv {
             batch,
             sh: Shared {
+                starts: AdaptiveStarts::new(reference.duration_s()),
                 reference,
                 task_dim: layout.task_dim(),
                 layout,
@@ -680,6 +793,11 @@ impl TrackingEnv {
                 out.episodes.push(e);
             }
         }
+        // Between steps and in world order: the next draws see the same counts on any pool.
+        self.sh.starts.decay();
+        for e in out.episodes.iter().filter(|e| e.terminated) {
+            self.sh.starts.add_failure(e.end_t_s);
+        }
         Ok(out)
     }
 
@@ -752,6 +870,29 @@ impl TrackingEnv {
         Ok(())
     }
 
+    /// The adaptive start sampler's failure weights (saved with a run).
+    pub fn start_failures(&self) -> &[f64] {
+        self.sh.starts.failures()
+    }
+
+    /// Restore the failure weights saved by [`TrackingEnv::start_failures`] (an empty slice
+    /// leaves them at zero: older resume files).
+    pub fn set_start_failures(&mut self, failures: &[f64]) -> Result<()> {
+        if failures.is_empty() {
+            return Ok(());
+        }
+        let have = self.sh.starts.failures.len();
+        if failures.len() != have || failures.iter().any(|f| !f.is_finite() || *f < 0.0) {
+            return Err(EnvError::Invalid(format!(
+                "saved start failures: {} finite non-negative values expected, got {:?}",
+                have,
+                failures.len()
+            )));
+        }
+        self.sh.starts.failures.copy_from_slice(failures);
+        Ok(())
+    }
+
     /// Mutable access to a world (tests inject faults through it).
     pub fn world_mut(&mut self, i: usize) -> Option<&mut World> {
         self.batch.world_mut(i)
@@ -780,6 +921,7 @@ impl TrackingEnv {
 
 /// What every world's step reads (shared, read-only).
 struct Shared {
+    starts: AdaptiveStarts,
     reference: Reference,
     cfg: TrackingConfig,
     layout: Layout,
@@ -847,7 +989,7 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
     };
     let start_t_s = match cfg.reset {
         ResetMode::FirstFrame => 0.0,
-        ResetMode::ReferenceStateInit => {
+        ResetMode::ReferenceStateInit | ResetMode::AdaptiveStateInit => {
             // Frames of the usable prefix (up to τ) from which at least one control step
             // remains before the release.
             let prefix = slot.ep.tau_s.map_or(duration, |tau| tau.min(duration));
@@ -855,7 +997,12 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
                 * reference.fps)
                 .floor()
                 .max(0.0) as u64;
-            slot.rng.random_range(0..=last) as f64 / reference.fps
+            let frame = if cfg.reset == ResetMode::AdaptiveStateInit {
+                sh.starts.draw(&mut slot.rng, last, reference.fps)
+            } else {
+                slot.rng.random_range(0..=last)
+            };
+            frame as f64 / reference.fps
         }
     };
     let mut state = reset_state(reference, start_t_s);
@@ -920,7 +1067,7 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
     })?;
     w.set_command(&g1_model::motor::hold(&q_target));
     let tick = std::time::Instant::now();
-    w.step_observed(g1_model::DECIMATION, &mut slot.tracker)?;
+    w.step_control_observed(&mut slot.tracker)?;
     slot.physics_s = tick.elapsed().as_secs_f64();
     slot.ep.steps += 1;
     slot.ep.prev_action.copy_from_slice(&slot.action);
@@ -1097,6 +1244,86 @@ mod tests {
         }
         // τ + 0.3 s = 0.8 s: 24 control steps, past nothing of the 1 s reference.
         assert_eq!(ended_at, Some(24));
+    }
+
+    #[test]
+    fn adaptive_starts_follow_failures_stay_in_the_prefix_and_mix_in_uniform() {
+        let mut a = AdaptiveStarts::new(2.0);
+        assert_eq!(a.failures().len(), 6);
+        let mut rng = g1_sim::world_rng(3, 0);
+        // No failures yet: uniform over the usable frames.
+        let mut hist = [0usize; 6];
+        for _ in 0..6000 {
+            let f = a.draw(&mut rng, 59, 30.0);
+            assert!(f <= 59);
+            hist[(f / 10) as usize] += 1;
+        }
+        assert!(hist.iter().all(|&h| (800..1200).contains(&h)), "{hist:?}");
+        // Failures at 1.5 s weigh bin 4 and, less, bins 3 and 2; bins 0–1 keep the uniform 20 %.
+        for _ in 0..50 {
+            a.add_failure(1.5);
+        }
+        assert_eq!(a.failures()[4], 50.0);
+        assert!((a.failures()[3] - 30.0).abs() < 1e-9);
+        assert!((a.failures()[2] - 18.0).abs() < 1e-9);
+        let mut hist = [0usize; 6];
+        for _ in 0..10_000 {
+            hist[(a.draw(&mut rng, 59, 30.0) / 10) as usize] += 1;
+        }
+        let p = |b: usize| hist[b] as f64 / 10_000.0;
+        let expect4 = 0.2 / 6.0 + 0.8 * 50.0 / 98.0;
+        assert!((p(4) - expect4).abs() < 0.02, "{hist:?}");
+        assert!((p(0) - 0.2 / 6.0).abs() < 0.01, "{hist:?}");
+        // A shorter usable prefix (before τ) never draws past it.
+        for _ in 0..2000 {
+            assert!(a.draw(&mut rng, 17, 30.0) <= 17);
+        }
+        assert_eq!(a.draw(&mut rng, 0, 30.0), 0);
+        a.decay();
+        assert!((a.failures()[4] - 50.0 * AdaptiveStarts::DECAY).abs() < 1e-9);
+    }
+
+    #[test]
+    fn adaptive_starts_are_thread_independent_and_restorable() {
+        let cfg = TrackingConfig {
+            reset: ResetMode::AdaptiveStateInit,
+            ..TrackingConfig::default()
+        };
+        let run = |threads: usize| {
+            let mut env = TrackingEnv::new(Task::Flat, crouch(), cfg, 6, threads, 9).unwrap();
+            env.reset_all().unwrap();
+            let mut rng = g1_sim::world_rng(1, 0);
+            let mut starts = Vec::new();
+            for _ in 0..60 {
+                let a: Vec<f32> = (0..6 * ACTION_DIM)
+                    .map(|_| rng.random_range(-2.0f32..2.0))
+                    .collect();
+                env.step(&a).unwrap();
+                let (_, eps, _) = env.save_state().unwrap();
+                starts.extend(eps.iter().map(|e| e.start_t_s.to_bits()));
+            }
+            (
+                starts,
+                env.start_failures()
+                    .iter()
+                    .map(|f| f.to_bits())
+                    .collect::<Vec<_>>(),
+                env,
+            )
+        };
+        let (s1, f1, env) = run(1);
+        let (s2, f2, _) = run(2);
+        assert_eq!(s1, s2);
+        assert_eq!(f1, f2);
+        assert!(
+            env.start_failures().iter().any(|&f| f > 0.0),
+            "random actions fail somewhere"
+        );
+        let mut other = TrackingEnv::new(Task::Flat, crouch(), cfg, 6, 1, 9).unwrap();
+        other.set_start_failures(env.start_failures()).unwrap();
+        assert_eq!(other.start_failures(), env.start_failures());
+        assert!(other.set_start_failures(&[1.0, f64::NAN]).is_err());
+        assert!(other.set_start_failures(&[]).is_ok());
     }
 
     #[test]

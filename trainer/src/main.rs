@@ -13,7 +13,10 @@
 //!   at frames of the failed attempt and proposes the task spec, validated by tracc's loader.
 
 mod bench;
+mod bench_physics;
 mod bench_retarget;
+mod bench_update;
+mod dry_run;
 mod propose;
 mod retarget;
 mod stages;

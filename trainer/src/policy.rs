@@ -268,8 +268,22 @@ impl Policy {
     /// Recompute the f32 normaliser tensors from [`Policy::norm`] (after updating it).
     pub fn refresh_norm(&mut self) {
         let (mean, inv_std) = self.checkpoint_header().normaliser_f32();
-        self.norm_mean = Tensor::from_slice(&mean);
-        self.norm_inv_std = Tensor::from_slice(&inv_std);
+        let dev = self.device();
+        self.norm_mean = Tensor::from_slice(&mean).to_device(dev);
+        self.norm_inv_std = Tensor::from_slice(&inv_std).to_device(dev);
+    }
+
+    /// Where the network's variables live.
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    /// Move the network (and its normaliser tensors) to `device`. Policies are always
+    /// initialised on the CPU (libtorch's CPU generator), so a seed gives the same initial
+    /// weights whatever the training device.
+    pub fn set_device(&mut self, device: Device) {
+        self.vs.set_device(device);
+        self.refresh_norm();
     }
 
     /// Normalise raw observations `[B, D]` exactly as the exported graph does (no mask).
@@ -354,7 +368,7 @@ impl Policy {
         let mut c = self.checkpoint_header();
         for (name, t) in self.vs.variables() {
             let shape = t.size().iter().map(|&d| d as usize).collect();
-            let data = Vec::<f32>::try_from(t.detach().flatten(0, -1))?;
+            let data = Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).flatten(0, -1))?;
             c.params.insert(name, Param { shape, data });
         }
         Ok(c)

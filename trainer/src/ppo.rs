@@ -559,10 +559,16 @@ pub fn clip_grad_norm(params: &[Tensor], max_norm: f64) -> Result<f64> {
             .map(Tensor::grad)
             .filter(Tensor::defined)
             .collect();
-        let mut sq = 0.0f64;
-        for g in &grads {
-            sq += g.square().sum(Kind::Double).f_double_value(&[])?;
-        }
+        // Per-gradient sums stay on the device; one read for all (one synchronisation per
+        // minibatch on a GPU, half the time on the CPU: `trainer bench-train`).
+        let sums: Vec<Tensor> = grads.iter().map(|g| g.square().sum(Kind::Double)).collect();
+        let sq = if sums.is_empty() {
+            0.0
+        } else {
+            Tensor::stack(&sums, 0)
+                .sum(Kind::Double)
+                .f_double_value(&[])?
+        };
         let norm = sq.sqrt();
         if norm > max_norm {
             let coef = max_norm / (norm + 1e-6);

@@ -53,6 +53,28 @@ pub struct TrackArgs {
     /// replaces the preset; `--reference`, `--task` and the overrides above still apply.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Train on the reference's first S seconds only (written as `reference-clip.ref` into the
+    /// run folder).
+    #[arg(long)]
+    pub clip: Option<f64>,
+    /// How episodes start (default: reference-state-init).
+    #[arg(long, value_enum)]
+    pub reset: Option<ResetMode>,
+    /// Physics of the worlds: `training` (default), `reference` or `key=value,…`
+    /// (`g1_model::mjcf::Physics::parse`).
+    #[arg(long)]
+    pub physics: Option<String>,
+    /// Where the network runs: `cpu` or `cuda` (physics stays on the CPU threads).
+    #[arg(long, value_enum)]
+    pub device: Option<train::ComputeDevice>,
+    /// Start from the latest checkpoint of this run folder (its network and normaliser; e.g.
+    /// a tracker of the clip's beginning continued on the whole clip) instead of a fresh policy.
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
+    /// Check the configuration and project its iteration time and memory on this machine from
+    /// measured parts (worlds, env step, forward pass, one update minibatch); train nothing.
+    #[arg(long)]
+    pub dry_run: bool,
 }
 
 /// Arguments of `trainer finetune-start`.
@@ -67,6 +89,9 @@ pub struct FinetuneArgs {
     /// Override the preset's iterations.
     #[arg(long)]
     pub iterations: Option<usize>,
+    /// Where the network runs: `cpu` or `cuda` (physics stays on the CPU threads).
+    #[arg(long, value_enum)]
+    pub device: Option<train::ComputeDevice>,
 }
 
 /// Arguments of `trainer eval`.
@@ -107,6 +132,13 @@ pub struct EvalArgs {
     /// Write the report as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Evaluate under this physics instead of the run's (`reference` checks a policy trained
+    /// under the faster training physics in the runtime's world).
+    #[arg(long)]
+    pub physics: Option<String>,
+    /// Where the network runs: `cpu` or `cuda` (physics stays on the CPU threads).
+    #[arg(long, value_enum)]
+    pub device: Option<train::ComputeDevice>,
 }
 
 fn resolve_reference(spec: &str, out: &Path) -> Result<PathBuf> {
@@ -199,8 +231,24 @@ fn pick_task(task: Option<Task>, spec: Option<&task::TaskSpec>) -> Result<Task> 
 
 /// `trainer track`.
 pub fn track(a: &TrackArgs) -> Result<()> {
-    let reference = resolve_reference(&a.reference, &a.out)?;
-    let reference_m = train::read_reference(&reference)?;
+    let mut reference = resolve_reference(&a.reference, &a.out)?;
+    let mut reference_m = train::read_reference(&reference)?;
+    if let Some(clip_s) = a.clip {
+        let frames = (clip_s * reference_m.fps).round() as usize + 1;
+        if clip_s.is_nan() || clip_s <= 0.0 || frames < 2 || frames > reference_m.frames.len() {
+            bail!(
+                "--clip {clip_s}: the reference {} has {:.2} s",
+                reference.display(),
+                reference_m.duration_s()
+            );
+        }
+        reference_m.frames.truncate(frames);
+        reference_m.source = format!("{} (first {clip_s} s)", reference_m.source);
+        std::fs::create_dir_all(&a.out).with_context(|| format!("create {}", a.out.display()))?;
+        let p = a.out.join("reference-clip.ref");
+        reference_m.save(&p)?;
+        reference = std::fs::canonicalize(&p).unwrap_or(p);
+    }
     let spec = a
         .spec
         .as_deref()
@@ -226,6 +274,15 @@ pub fn track(a: &TrackArgs) -> Result<()> {
     if let Some(n) = a.iterations {
         cfg.iterations = n;
     }
+    if let Some(r) = a.reset {
+        cfg.tracking.reset = r;
+    }
+    if let Some(d) = a.device {
+        cfg.device = d;
+    }
+    if let Some(p) = &a.physics {
+        cfg.tracking.physics = g1_model::mjcf::Physics::parse(p).map_err(anyhow::Error::msg)?;
+    }
     if let Some(n) = a.envs {
         cfg.n_envs = n;
     }
@@ -237,7 +294,31 @@ pub fn track(a: &TrackArgs) -> Result<()> {
     } else if a.config.is_none() {
         cfg.seed = 0;
     }
-    run(&a.out, cfg, None)
+    if a.dry_run {
+        return crate::dry_run::run(&cfg, &reference_m);
+    }
+    let init = match &a.init_from {
+        None => None,
+        Some(from) => {
+            let ck = RunDir { path: from.clone() }
+                .latest_checkpoint()
+                .with_context(|| format!("{}: no checkpoint to start from", from.display()))?;
+            let policy = Policy::load(&ck).with_context(|| format!("load {}", ck.display()))?;
+            if policy.config != cfg.policy {
+                bail!(
+                    "--init-from {}: its network ({} task, {} observations) is not this run's ({} task, {} observations)",
+                    ck.display(),
+                    policy.config.task,
+                    policy.config.obs_dim(),
+                    cfg.policy.task,
+                    cfg.policy.obs_dim()
+                );
+            }
+            println!("tracc track: starting from {}", ck.display());
+            Some(policy)
+        }
+    };
+    run(&a.out, cfg, init)
 }
 
 fn read_config_file(p: &Path) -> Result<TrainConfig> {
@@ -279,6 +360,7 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
     cfg.spec = prev.spec.clone();
     cfg.candidate = prev.candidate.clone();
     cfg.from_run = Some(a.from.clone());
+    cfg.device = a.device.unwrap_or(prev.device);
     if let Some(n) = a.iterations {
         cfg.iterations = n;
     }
@@ -303,8 +385,14 @@ impl EvalPolicy {
     fn act(&self, obs: &[f32], n: usize, d: usize) -> Result<Vec<f32>> {
         Ok(match self {
             EvalPolicy::Net(p) => {
-                let o = Tensor::from_slice(obs).view([n as i64, d as i64]);
-                Vec::<f32>::try_from(tch::no_grad(|| p.actor_mean(&o)).flatten(0, -1))?
+                let o = Tensor::from_slice(obs)
+                    .view([n as i64, d as i64])
+                    .to_device(p.device());
+                Vec::<f32>::try_from(
+                    tch::no_grad(|| p.actor_mean(&o))
+                        .flatten(0, -1)
+                        .to_device(tch::Device::Cpu),
+                )?
             }
             EvalPolicy::Zero => vec![0.0; n * ACTION_DIM],
         })
@@ -362,6 +450,8 @@ pub struct EvalReport {
     pub first_time_lost_s: Option<f64>,
     /// Reference duration, s.
     pub reference_duration_s: f64,
+    /// The physics evaluated under (`Physics::settings`).
+    pub physics: String,
 }
 
 /// Evaluate a policy deterministically from the first frame, released at `tau_s` (never if
@@ -507,6 +597,7 @@ pub fn evaluate(
         mean_time_lost_s: (!lost.is_empty()).then(|| lost.iter().sum::<f64>() / lost.len() as f64),
         first_time_lost_s: lost.iter().copied().reduce(f64::min),
         reference_duration_s: duration,
+        physics: tracking.physics.settings(),
     })
 }
 
@@ -517,8 +608,8 @@ pub fn print_report(r: &EvalReport) {
         None => format!("never released, horizon {:.2} s", r.horizon_s),
     };
     println!(
-        "evaluation of {} on {} ({} episodes from the first frame, {released})",
-        r.checkpoint, r.task, r.episodes
+        "evaluation of {} on {} ({} episodes from the first frame, {released}; physics {})",
+        r.checkpoint, r.task, r.episodes, r.physics
     );
     println!(
         "  survival                 {:.1} %",
@@ -590,6 +681,9 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if let (Some(r), Some(_)) = (&a.reference, &run) {
         cfg.reference = resolve_reference(r, &scratch)?;
     }
+    if let Some(p) = &a.physics {
+        cfg.tracking.physics = g1_model::mjcf::Physics::parse(p).map_err(anyhow::Error::msg)?;
+    }
     let reference = train::load_reference(&cfg)?;
     if let Some(spec) = spec {
         if spec.task() != cfg.task()? {
@@ -618,7 +712,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     {
         bail!("--tau {t}: must be a positive time");
     }
-    let policy = match (scripted, untrained) {
+    let mut policy = match (scripted, untrained) {
         (Some("zero"), _) => EvalPolicy::Zero,
         (Some(other), _) => bail!("unknown scripted policy `{other}` (known: zero)"),
         (None, Some(seed)) => EvalPolicy::Net(Box::new(Policy::new(
@@ -640,6 +734,9 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             cfg.task
         );
     }
+    if let (EvalPolicy::Net(p), Some(d)) = (&mut policy, a.device) {
+        p.set_device(d.tch()?);
+    }
     let r = evaluate(&policy, &cfg, a.episodes, &a.checkpoint, tau)?;
     let _ = std::fs::remove_dir_all(&scratch);
     print_report(&r);
@@ -660,6 +757,16 @@ pub struct BenchArgs {
     /// Timed iterations per configuration.
     #[arg(long, default_value_t = 3)]
     pub iterations: usize,
+    /// Python interpreter with `torch==2.13.0` and numpy for the PPO-update peer (`cargo xtask
+    /// bench` makes one in `.deps/peer-venv`); without it the peer column is skipped and says so.
+    #[arg(long)]
+    pub python: Option<PathBuf>,
+    /// Reference of the throughput rows (default: the synthetic crouch).
+    #[arg(long)]
+    pub reference: Option<PathBuf>,
+    /// Task scene of that reference.
+    #[arg(long, default_value = "flat")]
+    pub task: Task,
 }
 
 /// What the task layer adds to a physics step: the same standing world of each scene stepped
@@ -725,7 +832,8 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
     );
     task_layer_cost(raw_steps / 2)?;
     println!(
-        "{:<9} {:>13} {:>10} {:>9} {:>8} {:>8} {:>6} {:>11} {:>16}",
+        "{:<11} {:<9} {:>13} {:>10} {:>9} {:>8} {:>8} {:>6} {:>17} {:>16}",
+        "physics",
         "threads",
         "env steps/s",
         "collect s",
@@ -733,54 +841,65 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         "physics",
         "network",
         "glue",
-        "efficiency",
+        "physics steps/s",
         "rollout mj_step/s"
     );
     let thread_counts: Vec<usize> = if cores >= 2 { vec![1, 2] } else { vec![1] };
-    for threads in thread_counts {
-        let mut cfg = TrainConfig::preset(Preset::Small, Stage::Track, Task::Flat, &reference);
-        cfg.n_envs = a.envs;
-        cfg.threads = threads;
-        cfg.torch_threads = threads;
-        let reference_m = train::load_reference(&cfg)?;
-        let mut t = train::Trainer::new(cfg, reference_m, None)?;
-        t.iterate()?; // warm-up
-        let mut sums = [0.0f64; 5];
-        for _ in 0..a.iterations {
-            let m = t.iterate()?.clone();
-            for (s, x) in sums.iter_mut().zip([
-                m.env_steps_per_s,
-                m.collect_s,
-                m.update_s,
-                m.physics_thread_s,
-                m.network_s,
-            ]) {
-                *s += x;
+    let reference_m = match &a.reference {
+        Some(p) => train::read_reference(p)?,
+        None => train::read_reference(&reference)?,
+    };
+    for physics in [
+        g1_model::mjcf::Physics::REFERENCE,
+        g1_model::mjcf::Physics::TRAINING,
+    ] {
+        for &threads in &thread_counts {
+            let mut cfg = TrainConfig::preset(Preset::Small, Stage::Track, a.task, &reference);
+            cfg.n_envs = a.envs;
+            cfg.threads = threads;
+            cfg.torch_threads = threads;
+            cfg.tracking.physics = physics;
+            let mut t = train::Trainer::new(cfg, reference_m.clone(), None)?;
+            t.iterate()?; // warm-up
+            let mut sums = [0.0f64; 5];
+            for _ in 0..a.iterations {
+                let m = t.iterate()?.clone();
+                for (s, x) in sums.iter_mut().zip([
+                    m.env_steps_per_s,
+                    m.collect_s,
+                    m.update_s,
+                    m.physics_thread_s,
+                    m.network_s,
+                ]) {
+                    *s += x;
+                }
             }
+            let k = a.iterations.max(1) as f64;
+            let [rate, collect, update, physics_thread_s, net_s] = sums.map(|s| s / k);
+            let total = collect + update;
+            // Physics: thread-seconds inside mj_step spread over the pool.
+            let physics_s = physics_thread_s / threads as f64;
+            let network = net_s + update;
+            let glue = (total - physics_s - network).max(0.0);
+            let substeps = physics.substeps as f64;
+            println!(
+                "{:<11} {:<9} {:>13.0} {:>10.3} {:>9.3} {:>7.0}% {:>7.0}% {:>5.0}% {:>17.0} {:>16.0}",
+                physics.name(),
+                threads,
+                rate,
+                collect,
+                update,
+                100.0 * physics_s / total,
+                100.0 * network / total,
+                100.0 * glue / total,
+                rate * substeps,
+                (a.envs * 32) as f64 * substeps / physics_thread_s.max(1e-9)
+            );
         }
-        let k = a.iterations.max(1) as f64;
-        let [rate, collect, update, physics_thread_s, net_s] = sums.map(|s| s / k);
-        let total = collect + update;
-        // Physics: thread-seconds inside mj_step spread over the pool.
-        let physics = physics_thread_s / threads as f64;
-        let network = net_s + update;
-        let glue = (total - physics - network).max(0.0);
-        println!(
-            "{:<9} {:>13.0} {:>10.3} {:>9.3} {:>7.0}% {:>7.0}% {:>5.0}% {:>11.2} {:>16.0}",
-            threads,
-            rate,
-            collect,
-            update,
-            100.0 * physics / total,
-            100.0 * network / total,
-            100.0 * glue / total,
-            rate * g1_model::DECIMATION as f64 / (raw_rate * threads as f64),
-            (a.envs * 32 * g1_model::DECIMATION) as f64 / physics_thread_s.max(1e-9)
-        );
     }
     println!(
-        "efficiency = collection physics steps/s ÷ (raw mj_step rate × threads); rollout mj_step/s = physics steps per thread-second inside the rollout (falling, contact-rich worlds step slower than the standing raw case); physics = time inside mj_step (its thread-seconds ÷ threads), network = forward passes + PPO update, glue = the rest (observation assembly, rewards, resets, buffers)"
+        "env steps/s = collection rate (env steps ÷ collection wall time); physics steps/s = that × physics steps per env step; rollout mj_step/s = physics steps per thread-second inside the rollout (falling, contact-rich worlds step slower than a standing robot); physics = time inside mj_step (its thread-seconds ÷ threads), network = forward passes + PPO update, glue = the rest (observation assembly, rewards, resets, buffers); shares are of collection + update"
     );
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(())
+    crate::bench_update::update_table(a.python.as_deref(), &thread_counts)
 }

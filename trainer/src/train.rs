@@ -26,6 +26,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr_free::standard_normal;
 use serde::{Deserialize, Serialize};
+use tch::Device::Cpu;
 use tch::Tensor;
 
 use crate::env::{EpisodeState, ResetMode, TERMS, TrackingConfig, TrackingEnv};
@@ -133,6 +134,9 @@ pub struct TrainConfig {
     pub seed: u64,
     /// PPO settings.
     pub ppo: PpoConfig,
+    /// Where the network trains (`--device`; physics stays on the CPU threads).
+    #[serde(default)]
+    pub device: ComputeDevice,
     /// The network.
     pub policy: PolicyConfig,
     /// Reward and episodes.
@@ -241,6 +245,7 @@ impl TrainConfig {
             checkpoint_every: if preset == Preset::Tiny { 1 } else { 10 },
             seed: 0,
             ppo,
+            device: ComputeDevice::Cpu,
             policy,
             tracking: TrackingConfig {
                 reset: match stage {
@@ -304,7 +309,9 @@ impl TrainConfig {
 }
 
 /// Adam with its moments kept by tracc (so they are checkpointed and restored exactly).
-struct Adam {
+/// Adam over a policy's variables (sorted by name, so the state files line up), β = (0.9,
+/// 0.999), ε = 1e-8, bias-corrected.
+pub struct Adam {
     names: Vec<String>,
     params: Vec<Tensor>,
     m: Vec<Tensor>,
@@ -317,7 +324,8 @@ impl Adam {
     const B2: f64 = 0.999;
     const EPS: f64 = 1e-8;
 
-    fn new(policy: &Policy) -> Adam {
+    /// Fresh moments for `policy`'s variables (on its device).
+    pub fn new(policy: &Policy) -> Adam {
         let mut vars: Vec<(String, Tensor)> = policy.vs.variables().into_iter().collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let m = vars.iter().map(|(_, t)| t.zeros_like()).collect();
@@ -351,13 +359,173 @@ impl Adam {
                 if !g.defined() {
                     continue;
                 }
-                *m = &*m * Self::B1 + &g * (1.0 - Self::B1);
-                *v = &*v * Self::B2 + (&g * &g) * (1.0 - Self::B2);
-                let update = (&*m / c1) / ((&*v / c2).sqrt() + Self::EPS) * lr;
-                let _ = p.f_sub_(&update);
+                // In place (three temporaries per parameter instead of fourteen: measured
+                // against PyTorch's update, this was the only gap; `trainer bench-train`).
+                let _ = m.f_lerp_(&g, 1.0 - Self::B1);
+                let _ = v.f_mul_scalar_(Self::B2);
+                let _ = v.f_addcmul_(&(&g * (1.0 - Self::B2)), &g);
+                let mut denom = &*v / c2;
+                let _ = denom.f_sqrt_();
+                let _ = denom.f_add_scalar_(Self::EPS);
+                let _ = p.f_addcdiv_(&(&*m * (-lr / c1)), &denom);
             }
         });
     }
+}
+
+/// Where the network trains. Physics always runs on the CPU threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ComputeDevice {
+    /// libtorch on the CPU (`torch_threads` threads).
+    #[default]
+    Cpu,
+    /// The first CUDA device (needs the CUDA libtorch: `cargo xtask setup --cuda`).
+    Cuda,
+}
+
+impl ComputeDevice {
+    /// The libtorch device, or why it cannot be had here.
+    pub fn tch(self) -> Result<tch::Device> {
+        match self {
+            ComputeDevice::Cpu => Ok(tch::Device::Cpu),
+            ComputeDevice::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
+            ComputeDevice::Cuda => Err(TrainError::Invalid(format!(
+                "device cuda: libtorch sees no CUDA device ({} CUDA devices, {}); install the CUDA build with `cargo xtask setup --cuda` on a machine with an NVIDIA GPU and driver",
+                tch::Cuda::device_count(),
+                if cuda_libtorch_linked() {
+                    "the CUDA libtorch is linked"
+                } else {
+                    "this build links the CPU-only libtorch"
+                }
+            ))),
+        }
+    }
+}
+
+/// Whether the libtorch this binary loaded carries CUDA kernels (`libtorch_cuda.so`).
+pub fn cuda_libtorch_linked() -> bool {
+    std::fs::read_to_string("/proc/self/maps").is_ok_and(|m| m.contains("libtorch_cuda"))
+}
+
+/// A collected rollout, sample-major: `obs` is `[N, obs_dim]`, `actions` `[N, 29]`, the
+/// others `[N]`.
+pub struct Batch<'a> {
+    /// Raw observations.
+    pub obs: &'a [f32],
+    /// Sampled actions.
+    pub actions: &'a [f32],
+    /// Their log-probabilities under the collecting policy.
+    pub logp: &'a [f32],
+    /// The collecting critic's values.
+    pub values: &'a [f32],
+    /// Advantages (normalised or not, as the configuration says).
+    pub advantages: &'a [f32],
+    /// Value targets.
+    pub returns: &'a [f32],
+}
+
+/// What one PPO update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateStats {
+    /// Sums over minibatches of: policy loss, value loss, entropy, approximate KL, clip
+    /// fraction, gradient norm.
+    pub sums: [f64; 6],
+    /// Minibatches stepped (epochs × minibatches).
+    pub minibatches: usize,
+    /// The learning rate after the last minibatch.
+    pub learning_rate: f64,
+}
+
+/// The PPO update: `ppo.epochs` passes of `ppo.minibatches` shuffled minibatches (pass `e`
+/// shuffled by `seed ^ e`), each a clipped-surrogate loss, backward pass, global gradient-norm
+/// clip and an Adam step at the (possibly adaptive) learning rate. The batch moves to the
+/// policy's device once.
+pub fn ppo_update(
+    policy: &Policy,
+    adam: &mut Adam,
+    batch: &Batch<'_>,
+    ppo: &PpoConfig,
+    seed: u64,
+    learning_rate: f64,
+) -> Result<UpdateStats> {
+    let a = ACTION_DIM;
+    let total = batch.logp.len();
+    let d = batch.obs.len().checked_div(total).unwrap_or(0);
+    if total == 0 || batch.obs.len() != total * d || batch.actions.len() != total * a {
+        return Err(TrainError::Invalid(format!(
+            "update batch: {} observations, {} actions for {total} samples",
+            batch.obs.len(),
+            batch.actions.len()
+        )));
+    }
+    let dev = policy.device();
+    let ppo_err = |source| TrainError::Ppo {
+        iteration: 0,
+        source,
+    };
+    let put = |v: &[f32]| Tensor::from_slice(v).to_device(dev);
+    let obs_all = put(batch.obs).view([total as i64, d as i64]);
+    let act_all = put(batch.actions).view([total as i64, a as i64]);
+    let logp_all = put(batch.logp);
+    let val_all = put(batch.values);
+    let adv_all = put(batch.advantages);
+    let ret_all = put(batch.returns);
+    let mut acc = [0.0f64; 6];
+    let mut count = 0usize;
+    let mut lr = learning_rate;
+    for epoch in 0..ppo.epochs {
+        for idx in ppo::minibatch_indices(total, ppo.minibatches, seed ^ epoch as u64) {
+            let idx = Tensor::from_slice(&idx).to_device(dev);
+            let o = obs_all.index_select(0, &idx);
+            let mean = policy.actor_mean(&o);
+            let new_logp =
+                ppo::gaussian_log_prob(&mean, &policy.log_std, &act_all.index_select(0, &idx));
+            let entropy = ppo::gaussian_entropy(&policy.log_std);
+            let new_v = policy.value(&o);
+            let terms = ppo::ppo_loss(
+                &new_logp,
+                &logp_all.index_select(0, &idx),
+                &adv_all.index_select(0, &idx),
+                &new_v,
+                &val_all.index_select(0, &idx),
+                &ret_all.index_select(0, &idx),
+                &entropy,
+                ppo,
+            )
+            .map_err(ppo_err)?;
+            adam.zero_grad();
+            terms.total.backward();
+            let norm = ppo::clip_grad_norm(&adam.params, ppo.max_grad_norm).map_err(ppo_err)?;
+            if !norm.is_finite() {
+                return Err(ppo_err(ppo::PpoError::NonFinite {
+                    name: "gradient norm",
+                    index: None,
+                }));
+            }
+            adam.apply(lr);
+            lr = ppo::adapt_learning_rate(lr, terms.approx_kl, &ppo.schedule);
+            for (k, x) in [
+                terms.policy,
+                terms.value,
+                terms.entropy,
+                terms.approx_kl,
+                terms.clip_fraction,
+                norm,
+            ]
+            .iter()
+            .enumerate()
+            {
+                acc[k] += x;
+            }
+            count += 1;
+        }
+    }
+    Ok(UpdateStats {
+        sums: acc,
+        minibatches: count,
+        learning_rate: lr,
+    })
 }
 
 /// Per-iteration metrics (one CSV row).
@@ -474,6 +642,9 @@ struct Progress {
     adam_step: i64,
     episodes: Vec<EpisodeState>,
     metrics: Vec<Metrics>,
+    /// The adaptive start sampler's failure weights (empty in older files).
+    #[serde(default)]
+    start_failures: Vec<f64>,
 }
 
 /// A training stage in memory.
@@ -554,6 +725,7 @@ impl Trainer {
             let [a, b] = spec.ponr_window_s;
             policy.ponr_window_s = Some((a, b));
         }
+        policy.set_device(cfg.device.tch()?);
         let mut env = TrackingEnv::with_scene(
             &cfg.scene()?,
             reference,
@@ -579,6 +751,7 @@ impl Trainer {
             adam_step: 0,
             episodes: Vec::new(),
             metrics: Vec::new(),
+            start_failures: Vec::new(),
         };
         Ok(Trainer {
             cfg,
@@ -615,6 +788,7 @@ impl Trainer {
         let d = self.env.obs_dim();
         let a = ACTION_DIM;
         let gamma = self.cfg.ppo.gamma;
+        let dev = self.policy.device();
         let mut obs_buf = vec![0f32; t_len * n * d];
         let mut act_buf = vec![0f32; t_len * n * a];
         let mut logp_buf = vec![0f32; t_len * n];
@@ -635,17 +809,22 @@ impl Trainer {
             self.env.observations_into(&mut obs);
             obs_buf[t * n * d..(t + 1) * n * d].copy_from_slice(&obs);
             let tick = Instant::now();
-            let obs_t = Tensor::from_slice(&obs).view([n as i64, d as i64]);
+            // One batched forward pass over all worlds, on the policy's device.
+            let obs_t = Tensor::from_slice(&obs)
+                .view([n as i64, d as i64])
+                .to_device(dev);
             let (mean, value) =
                 tch::no_grad(|| (self.policy.actor_mean(&obs_t), self.policy.value(&obs_t)));
             standard_normal(&mut rng_for(self.cfg.seed, it, t), &mut noise);
-            let noise_t = Tensor::from_slice(&noise).view([n as i64, a as i64]);
+            let noise_t = Tensor::from_slice(&noise)
+                .view([n as i64, a as i64])
+                .to_device(dev);
             let actions = tch::no_grad(|| &mean + self.policy.log_std.exp() * &noise_t);
             let logp =
                 tch::no_grad(|| ppo::gaussian_log_prob(&mean, &self.policy.log_std, &actions));
-            let actions_v = Vec::<f32>::try_from(actions.flatten(0, -1))?;
-            let logp_v = Vec::<f32>::try_from(logp)?;
-            let value_v = Vec::<f32>::try_from(value)?;
+            let actions_v = Vec::<f32>::try_from(actions.flatten(0, -1).to_device(Cpu))?;
+            let logp_v = Vec::<f32>::try_from(logp.to_device(Cpu))?;
+            let value_v = Vec::<f32>::try_from(value.to_device(Cpu))?;
             net_s += tick.elapsed().as_secs_f64();
             act_buf[t * n * a..(t + 1) * n * a].copy_from_slice(&actions_v);
             logp_buf[t * n..(t + 1) * n].copy_from_slice(&logp_v);
@@ -666,10 +845,13 @@ impl Trainer {
                     .flat_map(|&i| out.final_obs[i * d..(i + 1) * d].iter().copied())
                     .collect();
                 let v = tch::no_grad(|| {
-                    self.policy
-                        .value(&Tensor::from_slice(&rows).view([truncated.len() as i64, d as i64]))
+                    self.policy.value(
+                        &Tensor::from_slice(&rows)
+                            .view([truncated.len() as i64, d as i64])
+                            .to_device(dev),
+                    )
                 });
-                let v = Vec::<f32>::try_from(v)?;
+                let v = Vec::<f32>::try_from(v.to_device(Cpu))?;
                 for (k, &i) in truncated.iter().enumerate() {
                     rewards[i] += (gamma * f64::from(v[k])) as f32;
                 }
@@ -693,10 +875,16 @@ impl Trainer {
         }
         self.env.observations_into(&mut obs);
         let tick = Instant::now();
-        let last_values = Vec::<f32>::try_from(tch::no_grad(|| {
-            self.policy
-                .value(&Tensor::from_slice(&obs).view([n as i64, d as i64]))
-        }))?;
+        let last_values = Vec::<f32>::try_from(
+            tch::no_grad(|| {
+                self.policy.value(
+                    &Tensor::from_slice(&obs)
+                        .view([n as i64, d as i64])
+                        .to_device(dev),
+                )
+            })
+            .to_device(Cpu),
+        )?;
         net_s += tick.elapsed().as_secs_f64();
         let collect_s = collect.elapsed().as_secs_f64();
         let ppo_err = |source| TrainError::Ppo {
@@ -722,70 +910,30 @@ impl Trainer {
         // PPO update.
         let update = Instant::now();
         let total = t_len * n;
-        let obs_all = Tensor::from_slice(&obs_buf).view([total as i64, d as i64]);
-        let act_all = Tensor::from_slice(&act_buf).view([total as i64, a as i64]);
-        let logp_all = Tensor::from_slice(&logp_buf);
-        let val_all = Tensor::from_slice(&val_buf);
-        let adv_all = Tensor::from_slice(&adv);
-        let ret_all = Tensor::from_slice(&returns);
-        let mut acc = [0.0f64; 6];
-        let mut count = 0.0f64;
-        let mut lr = self.progress.learning_rate;
-        for epoch in 0..self.cfg.ppo.epochs {
-            let seed = self.cfg.seed ^ ((it as u64) << 16) ^ epoch as u64;
-            for idx in ppo::minibatch_indices(total, self.cfg.ppo.minibatches, seed) {
-                let idx = Tensor::from_slice(&idx);
-                let o = obs_all.index_select(0, &idx);
-                let mean = self.policy.actor_mean(&o);
-                let new_logp = ppo::gaussian_log_prob(
-                    &mean,
-                    &self.policy.log_std,
-                    &act_all.index_select(0, &idx),
-                );
-                let entropy = ppo::gaussian_entropy(&self.policy.log_std);
-                let new_v = self.policy.value(&o);
-                let terms = ppo::ppo_loss(
-                    &new_logp,
-                    &logp_all.index_select(0, &idx),
-                    &adv_all.index_select(0, &idx),
-                    &new_v,
-                    &val_all.index_select(0, &idx),
-                    &ret_all.index_select(0, &idx),
-                    &entropy,
-                    &self.cfg.ppo,
-                )
-                .map_err(ppo_err)?;
-                self.adam.zero_grad();
-                terms.total.backward();
-                let norm = ppo::clip_grad_norm(&self.adam.params, self.cfg.ppo.max_grad_norm)
-                    .map_err(ppo_err)?;
-                if !norm.is_finite() {
-                    return Err(TrainError::Ppo {
-                        iteration: it,
-                        source: ppo::PpoError::NonFinite {
-                            name: "gradient norm",
-                            index: None,
-                        },
-                    });
-                }
-                self.adam.apply(lr);
-                lr = ppo::adapt_learning_rate(lr, terms.approx_kl, &self.cfg.ppo.schedule);
-                for (k, x) in [
-                    terms.policy,
-                    terms.value,
-                    terms.entropy,
-                    terms.approx_kl,
-                    terms.clip_fraction,
-                    norm,
-                ]
-                .iter()
-                .enumerate()
-                {
-                    acc[k] += x;
-                }
-                count += 1.0;
-            }
-        }
+        let batch = Batch {
+            obs: &obs_buf,
+            actions: &act_buf,
+            logp: &logp_buf,
+            values: &val_buf,
+            advantages: &adv,
+            returns: &returns,
+        };
+        let stats = ppo_update(
+            &self.policy,
+            &mut self.adam,
+            &batch,
+            &self.cfg.ppo,
+            self.cfg.seed ^ ((it as u64) << 16),
+            self.progress.learning_rate,
+        )
+        .map_err(|e| match e {
+            TrainError::Ppo { source, .. } => TrainError::Ppo {
+                iteration: it,
+                source,
+            },
+            other => other,
+        })?;
+        let (acc, count, lr) = (stats.sums, stats.minibatches as f64, stats.learning_rate);
         // The normaliser follows the data after the update (the update used the statistics the
         // rollout was collected with).
         self.policy.norm.update(&obs_buf)?;
@@ -842,7 +990,7 @@ impl Trainer {
         owned.push(("policy".into(), Dtype::U8, vec![policy.len()], policy));
         for (k, name) in self.adam.names.iter().enumerate() {
             for (which, t) in [("m", &self.adam.m[k]), ("v", &self.adam.v[k])] {
-                let data = Vec::<f32>::try_from(t.flatten(0, -1))?;
+                let data = Vec::<f32>::try_from(t.flatten(0, -1).to_device(Cpu))?;
                 let bytes: Vec<u8> = data.iter().flat_map(|x| x.to_le_bytes()).collect();
                 owned.push((
                     format!("adam.{which}.{name}"),
@@ -869,6 +1017,7 @@ impl Trainer {
         owned.push(("env.obs".into(), Dtype::F32, vec![obs.len(), dim], flat32));
         let progress = Progress {
             episodes,
+            start_failures: self.env.start_failures().to_vec(),
             ..self.progress.clone()
         };
         let mut meta = std::collections::HashMap::new();
@@ -931,7 +1080,9 @@ impl Trainer {
             let shape = t.adam.params[k].size();
             for which in ["m", "v"] {
                 let data = f32s(tensor(&format!("adam.{which}.{name}"))?.data());
-                let restored = Tensor::from_slice(&data).view(shape.as_slice());
+                let restored = Tensor::from_slice(&data)
+                    .view(shape.as_slice())
+                    .to_device(t.policy.device());
                 if which == "m" {
                     t.adam.m[k] = restored;
                 } else {
@@ -954,6 +1105,12 @@ impl Trainer {
             .chunks(dim.max(1))
             .map(<[f32]>::to_vec)
             .collect();
+        t.env
+            .set_start_failures(&progress.start_failures)
+            .map_err(|source| TrainError::Env {
+                iteration: progress.iteration,
+                source,
+            })?;
         t.env
             .restore_state(&physics, &progress.episodes, &obs)
             .map_err(|source| TrainError::Env {

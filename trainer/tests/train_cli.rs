@@ -322,3 +322,75 @@ fn eval_reports_success_survival_and_every_term_for_each_task() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `--device cuda` where libtorch sees no GPU stops before training with the reason and the
+/// way to get one, and writes no checkpoint.
+#[cfg(not(tracc_cuda))]
+#[test]
+fn cuda_device_without_a_gpu_is_refused_with_the_reason() {
+    let d = common::tmp("train-cli", "no-cuda");
+    let run = d.join("run");
+    let mut args = TINY_TRACK.to_vec();
+    args.extend(["--out", s(&run), "--device", "cuda"]);
+    let out = trainer(&args);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("device cuda") && err.contains("cargo xtask setup --cuda"),
+        "{err}"
+    );
+    assert!(!run.join("checkpoints").exists());
+}
+
+/// On a CUDA machine (CUDA libtorch installed, an NVIDIA device present): the same tiny run
+/// with the network on the GPU trains, and its first iteration's statistics agree with the
+/// CPU run's to 1 % (GPU kernels are not bit-identical to the CPU's, and the worlds follow
+/// the slightly different actions).
+#[cfg_attr(
+    not(tracc_cuda),
+    ignore = "needs the CUDA libtorch (`cargo xtask setup --cuda`) and an NVIDIA GPU; this machine has neither"
+)]
+#[test]
+fn cuda_training_matches_cpu_training_to_tolerance() {
+    let d = common::tmp("train-cli", "cuda");
+    let metrics = |device: &str| {
+        let run = d.join(device);
+        let mut args = TINY_TRACK.to_vec();
+        args.extend(["--out", s(&run), "--iterations", "1", "--device", device]);
+        ok(&trainer(&args));
+        let csv = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics");
+        let head: Vec<String> = csv
+            .lines()
+            .next()
+            .unwrap_or("")
+            .split(',')
+            .map(String::from)
+            .collect();
+        let row: Vec<f64> = csv
+            .lines()
+            .nth(1)
+            .expect("one row")
+            .split(',')
+            .map(|x| x.parse().unwrap_or(f64::NAN))
+            .collect();
+        (head, row)
+    };
+    let (head, cpu) = metrics("cpu");
+    let (_, gpu) = metrics("cuda");
+    for name in [
+        "mean_reward",
+        "episode_length",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+    ] {
+        let k = head.iter().position(|h| h == name).expect(name);
+        let tol = 1e-2 * cpu[k].abs().max(1.0);
+        assert!(
+            (cpu[k] - gpu[k]).abs() < tol,
+            "{name}: cpu {} cuda {}",
+            cpu[k],
+            gpu[k]
+        );
+    }
+}

@@ -4,6 +4,8 @@
 //!   sha256-pinned PyPI wheels, unpacked (never imported) into `.deps/`: MuJoCo
 //!   (`mujoco-core==4.0.1`), ONNX Runtime (`onnxruntime==1.31.1`) and the CPU part of libtorch
 //!   (`torch==2.13.0` plus the two small CUDA runtime libraries `libtorch_cpu` links).
+//!   `setup --cuda` unpacks the CUDA build instead (the same wheel's `libtorch_cuda` and the
+//!   pinned `nvidia-*` wheels it links), for `--device cuda`; a later plain `setup` keeps it.
 //! - `demo`: setup, then the main job on its embedded default (`trainer demo`).
 //! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
 //! - `bench`: setup plus the Python peers (`mujoco==4.0.1`, `mink`, `daqp` in a venv under
@@ -124,9 +126,168 @@ const LIBTORCH: Dep = Dep {
     files: &[("build-version", "2.13.0\n")],
 };
 
+/// `setup --cuda`: the CUDA build of the same libtorch, into the same folder (so `LIBTORCH`
+/// and the rpath do not change): [`LIBTORCH`]'s wheels and files plus `libtorch_cuda` and the
+/// libraries it links (readelf's NEEDED closure of `libtorch_cuda.so`, `libtorch_cuda_linalg.so`
+/// and `libtorch_nvshmem.so`, checked here) and those it opens at run time (cuDNN's sub-libraries,
+/// NVRTC's builtins, NVSHMEM's bootstrap plugins), from the `nvidia-*` wheels `torch==2.13.0`
+/// requires, at the versions pip resolves for it. About 3 GB unpacked; the GPU driver
+/// (`libcuda.so`) comes from the machine.
+const LIBTORCH_CUDA: Dep = Dep {
+    folder: "libtorch-2.13.0",
+    what: "libtorch 2.13.0 (CUDA 13)",
+    wheels: &[
+        Wheel {
+            requirement: "torch==2.13.0",
+            file: "torch-2.13.0-cp311-cp311-manylinux_2_28_x86_64.whl",
+            sha256: "60fcdcb2f3876e21146cb4524ef06397d727ca9ad5f020818547e25075fe3cb7",
+        },
+        Wheel {
+            requirement: "nvidia-cuda-runtime==13.0.96",
+            file: "nvidia_cuda_runtime-13.0.96-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+            sha256: "7f82250d7782aa23b6cfe765ecc7db554bd3c2870c43f3d1821f1d18aebf0548",
+        },
+        Wheel {
+            requirement: "nvidia-cuda-cupti==13.0.85",
+            file: "nvidia_cuda_cupti-13.0.85-py3-none-manylinux_2_25_x86_64.whl",
+            sha256: "4eb01c08e859bf924d222250d2e8f8b8ff6d3db4721288cf35d14252a4d933c8",
+        },
+        Wheel {
+            requirement: "nvidia-cublas==13.1.1.3",
+            file: "nvidia_cublas-13.1.1.3-py3-none-manylinux_2_27_x86_64.whl",
+            sha256: "37936a16db8fe4ac1f065c2139360608a543a09275cb1a1af612e08cfa065436",
+        },
+        Wheel {
+            requirement: "nvidia-cudnn-cu13==9.20.0.48",
+            file: "nvidia_cudnn_cu13-9.20.0.48-py3-none-manylinux_2_27_x86_64.whl",
+            sha256: "0c45dd8eeb50b603f07995b1b300c62ffe6a1980482b82b3bcf94a4ca9d49304",
+        },
+        Wheel {
+            requirement: "nvidia-cufft==12.0.0.61",
+            file: "nvidia_cufft-12.0.0.61-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+            sha256: "6c44f692dce8fd5ffd3e3df134b6cdb9c2f72d99cf40b62c32dde45eea9ddad3",
+        },
+        Wheel {
+            requirement: "nvidia-cufile==1.15.1.6",
+            file: "nvidia_cufile-1.15.1.6-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+            sha256: "08a3ecefae5a01c7f5117351c64f17c7c62efa5fffdbe24fc7d298da19cd0b44",
+        },
+        Wheel {
+            requirement: "nvidia-curand==10.4.0.35",
+            file: "nvidia_curand-10.4.0.35-py3-none-manylinux_2_27_x86_64.whl",
+            sha256: "1aee33a5da6e1db083fe2b90082def8915f30f3248d5896bcec36a579d941bfc",
+        },
+        Wheel {
+            requirement: "nvidia-cusolver==12.0.4.66",
+            file: "nvidia_cusolver-12.0.4.66-py3-none-manylinux_2_27_x86_64.whl",
+            sha256: "0a759da5dea5c0ea10fd307de75cdeb59e7ea4fcb8add0924859b944babf1112",
+        },
+        Wheel {
+            requirement: "nvidia-cusparse==12.6.3.3",
+            file: "nvidia_cusparse-12.6.3.3-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+            sha256: "2b3c89c88d01ee0e477cb7f82ef60a11a4bcd57b6b87c33f789350b59759360b",
+        },
+        Wheel {
+            requirement: "nvidia-cusparselt-cu13==0.8.1",
+            file: "nvidia_cusparselt_cu13-0.8.1-py3-none-manylinux2014_x86_64.whl",
+            sha256: "786ce87568c303fadb5afcc7102d454cd3040d75f6f8626f5db460d1871f4dd0",
+        },
+        Wheel {
+            requirement: "nvidia-nccl-cu13==2.29.7",
+            file: "nvidia_nccl_cu13-2.29.7-py3-none-manylinux_2_18_x86_64.whl",
+            sha256: "edd81538446786ec3b73972543e53bb43bcaf0bfc8ef76cb679fcc390ffe136d",
+        },
+        Wheel {
+            requirement: "nvidia-nvjitlink==13.5.79",
+            file: "nvidia_nvjitlink-13.5.79-py3-none-manylinux2010_x86_64.manylinux_2_12_x86_64.whl",
+            sha256: "a5921ccc7a3b110952e60bfac6b4886d296f526d51c07beeef7e51113651dcf0",
+        },
+        Wheel {
+            requirement: "nvidia-cuda-nvrtc==13.0.88",
+            file: "nvidia_cuda_nvrtc-13.0.88-py3-none-manylinux2010_x86_64.manylinux_2_12_x86_64.whl",
+            sha256: "ad9b6d2ead2435f11cbb6868809d2adeeee302e9bb94bcf0539c7a40d80e8575",
+        },
+        Wheel {
+            requirement: "nvidia-nvshmem-cu13==3.4.5",
+            file: "nvidia_nvshmem_cu13-3.4.5-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+            sha256: "290f0a2ee94c9f3687a02502f3b9299a9f9fe826e6d0287ee18482e78d495b80",
+        },
+    ],
+    members: &[
+        (0, "torch/include/", "include"),
+        (0, "torch/lib/libtorch_cpu.so", "lib/libtorch_cpu.so"),
+        (0, "torch/lib/libtorch.so", "lib/libtorch.so"),
+        (0, "torch/lib/libc10.so", "lib/libc10.so"),
+        (0, "torch/lib/libgomp.so.1", "lib/libgomp.so.1"),
+        (1, "nvidia/cu13/lib/libcudart.so.13", "lib/libcudart.so.13"),
+        (2, "nvidia/cu13/lib/libcupti.so.13", "lib/libcupti.so.13"),
+        (0, "torch/lib/libtorch_cuda.so", "lib/libtorch_cuda.so"),
+        (
+            0,
+            "torch/lib/libtorch_cuda_linalg.so",
+            "lib/libtorch_cuda_linalg.so",
+        ),
+        (0, "torch/lib/libc10_cuda.so", "lib/libc10_cuda.so"),
+        (
+            0,
+            "torch/lib/libtorch_nvshmem.so",
+            "lib/libtorch_nvshmem.so",
+        ),
+        (0, "torch/lib/libcaffe2_nvrtc.so", "lib/libcaffe2_nvrtc.so"),
+        (3, "nvidia/cu13/lib/libcublas.so.13", "lib/libcublas.so.13"),
+        (
+            3,
+            "nvidia/cu13/lib/libcublasLt.so.13",
+            "lib/libcublasLt.so.13",
+        ),
+        (4, "nvidia/cudnn/lib/", "lib"),
+        (5, "nvidia/cu13/lib/libcufft.so.12", "lib/libcufft.so.12"),
+        (6, "nvidia/cu13/lib/libcufile.so.0", "lib/libcufile.so.0"),
+        (7, "nvidia/cu13/lib/libcurand.so.10", "lib/libcurand.so.10"),
+        (
+            8,
+            "nvidia/cu13/lib/libcusolver.so.12",
+            "lib/libcusolver.so.12",
+        ),
+        (
+            9,
+            "nvidia/cu13/lib/libcusparse.so.12",
+            "lib/libcusparse.so.12",
+        ),
+        (
+            10,
+            "nvidia/cusparselt/lib/libcusparseLt.so.0",
+            "lib/libcusparseLt.so.0",
+        ),
+        (11, "nvidia/nccl/lib/libnccl.so.2", "lib/libnccl.so.2"),
+        (
+            12,
+            "nvidia/cu13/lib/libnvJitLink.so.13",
+            "lib/libnvJitLink.so.13",
+        ),
+        (13, "nvidia/cu13/lib/libnvrtc.so.13", "lib/libnvrtc.so.13"),
+        (
+            13,
+            "nvidia/cu13/lib/libnvrtc-builtins.so.13.0",
+            "lib/libnvrtc-builtins.so.13.0",
+        ),
+        (14, "nvidia/nvshmem/lib/", "lib"),
+    ],
+    symlinks: &[],
+    files: &[("build-version", "2.13.0\n")],
+};
+
 /// Python peers for the benchmarks: the simulation (same MuJoCo version) and retargeting
 /// (`mink`, the differential IK GMR uses, with the `daqp` QP solver).
-const PEER_REQUIREMENTS: &[&str] = &["mujoco==4.0.1", "numpy", "mink==1.3.0", "daqp==0.11.0"];
+/// `torch==2.13.0` is the PyTorch peer of `bench-train`'s PPO update (the same libtorch as
+/// ours; pip brings its CUDA wheels, unused on a CPU).
+const PEER_REQUIREMENTS: &[&str] = &[
+    "mujoco==4.0.1",
+    "numpy",
+    "mink==1.3.0",
+    "daqp==0.11.0",
+    "torch==2.13.0",
+];
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -136,9 +297,14 @@ fn main() -> Result<()> {
         None => ("help", &[][..]),
     };
     match cmd {
-        "setup" => setup(&root),
+        "setup" => {
+            if let Some(bad) = rest.iter().find(|a| a.as_str() != "--cuda") {
+                bail!("setup: unknown argument `{bad}` (only --cuda)");
+            }
+            setup(&root, rest.iter().any(|a| a == "--cuda"))
+        }
         "demo" => {
-            setup(&root)?;
+            setup(&root, false)?;
             cargo(
                 &root,
                 &["run", "--release", "--package", "trainer", "--", "demo"],
@@ -146,18 +312,18 @@ fn main() -> Result<()> {
             )
         }
         "test" => {
-            setup(&root)?;
+            setup(&root, false)?;
             test(&root, rest)
         }
         "bench" => {
-            setup(&root)?;
+            setup(&root, false)?;
             let python = peer_python(&root)?;
             let python = python.to_string_lossy().into_owned();
             let with_peer = ["--python", python.as_str()];
             for (bench, args, extra) in [
                 ("bench-sim", &with_peer[..], rest),
                 ("bench-retarget", &with_peer[..], &[][..]),
-                ("bench-train", &[][..], &[][..]),
+                ("bench-train", &with_peer[..], &[][..]),
             ] {
                 let mut cmd = vec!["run", "--release", "--package", "trainer", "--", bench];
                 cmd.extend_from_slice(args);
@@ -187,6 +353,7 @@ fn main() -> Result<()> {
             eprintln!(
                 "usage: cargo xtask <setup|demo|test|bench> [args]\n\
                  \n  setup   install libclang (apt); unpack MuJoCo {MUJOCO_VERSION}, ONNX Runtime, libtorch into .deps/\
+                 \n          (--cuda: the CUDA 13 build of libtorch and its NVIDIA libraries, about 3 GB)\
                  \n  demo    setup, then run the main job on the embedded default\
                  \n  test    setup, then fmt --check, clippy -D warnings, cargo test, cargo doc\
                  \n  bench   setup + Python peer, then the simulation and policy benchmarks"
@@ -305,10 +472,26 @@ fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64)> {
     Ok((passed, failed, ignored))
 }
 
-fn setup(root: &Path) -> Result<()> {
+fn setup(root: &Path, cuda: bool) -> Result<()> {
     ensure_libclang()?;
-    for dep in [&MUJOCO, &ONNXRUNTIME, &LIBTORCH] {
+    for dep in [&MUJOCO, &ONNXRUNTIME] {
         ensure_dep(root, dep)?;
+    }
+    // The CUDA libtorch is a superset of the CPU one: once installed, a plain set-up keeps it.
+    let libtorch = if cuda || dep_installed(root, &LIBTORCH_CUDA) {
+        &LIBTORCH_CUDA
+    } else {
+        &LIBTORCH
+    };
+    if ensure_dep(root, libtorch)? {
+        // torch-sys decides at build time whether to link libtorch_cuda (it looks for the file):
+        // rebuild it against what is there now.
+        cargo(root, &["clean", "--quiet", "--package", "torch-sys"], &[])?;
+        cargo(
+            root,
+            &["clean", "--quiet", "--release", "--package", "torch-sys"],
+            &[],
+        )?;
     }
     Ok(())
 }
@@ -413,9 +596,17 @@ fn fetch_wheel(root: &Path, wheel: &Wheel) -> Result<PathBuf> {
                 "--platform",
                 "manylinux_2_28_x86_64",
                 "--platform",
+                "manylinux_2_27_x86_64",
+                "--platform",
                 "manylinux_2_25_x86_64",
                 "--platform",
+                "manylinux_2_18_x86_64",
+                "--platform",
                 "manylinux_2_17_x86_64",
+                "--platform",
+                "manylinux_2_12_x86_64",
+                "--platform",
+                "manylinux2014_x86_64",
                 "--python-version",
                 "3.11",
                 "--implementation",
@@ -470,8 +661,23 @@ fn unpack(wheel: &Path, dest_for: impl Fn(&str) -> Option<PathBuf>) -> Result<us
     Ok(n)
 }
 
-/// Unpack a native dependency into `.deps/<folder>` unless the same pinned wheels already are.
-fn ensure_dep(root: &Path, dep: &Dep) -> Result<()> {
+/// The stamp of a dependency: its wheels' hashes.
+fn dep_stamp(dep: &Dep) -> String {
+    dep.wheels
+        .iter()
+        .map(|w| format!("{}\n", w.sha256))
+        .collect()
+}
+
+/// Whether `.deps/<folder>` holds exactly this dependency's wheels.
+fn dep_installed(root: &Path, dep: &Dep) -> bool {
+    fs::read_to_string(root.join(".deps").join(dep.folder).join(".installed"))
+        .is_ok_and(|s| s == dep_stamp(dep))
+}
+
+/// Unpack a native dependency into `.deps/<folder>` unless the same pinned wheels already are;
+/// whether it unpacked.
+fn ensure_dep(root: &Path, dep: &Dep) -> Result<bool> {
     if std::env::consts::ARCH != "x86_64" || std::env::consts::OS != "linux" {
         bail!(
             "the pinned {} wheels are for x86_64 Linux; this is {}-{}",
@@ -482,13 +688,9 @@ fn ensure_dep(root: &Path, dep: &Dep) -> Result<()> {
     }
     let deps = root.join(".deps");
     let dir = deps.join(dep.folder);
-    let stamp: String = dep
-        .wheels
-        .iter()
-        .map(|w| format!("{}\n", w.sha256))
-        .collect();
-    if fs::read_to_string(dir.join(".installed")).is_ok_and(|s| s == stamp) {
-        return Ok(());
+    let stamp = dep_stamp(dep);
+    if dep_installed(root, dep) {
+        return Ok(false);
     }
     let wheels = dep
         .wheels
@@ -530,7 +732,7 @@ fn ensure_dep(root: &Path, dep: &Dep) -> Result<()> {
     }
     fs::rename(&tmp, &dir)?;
     eprintln!("xtask: {} unpacked into {}", dep.what, dir.display());
-    Ok(())
+    Ok(true)
 }
 
 // ---------------------------------------------------------------- benchmark peer
