@@ -37,13 +37,6 @@ pub struct Workload {
     pub seconds: f64,
 }
 
-/// One standard normal draw (Box–Muller), f32.
-fn gaussian(rng: &mut impl rand::Rng) -> f32 {
-    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
-    let u2: f64 = rng.random();
-    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
-}
-
 /// Env steps per second of the tracking environment under `physics` with random actions.
 fn training_rate(
     physics: Physics,
@@ -65,9 +58,7 @@ fn training_rate(
     env.step(&actions)?;
     let start = Instant::now();
     while start.elapsed().as_secs_f64() < w.seconds {
-        for a in &mut actions {
-            *a = gaussian(&mut rng);
-        }
+        trainer::train::standard_normal(&mut rng, &mut actions);
         let out = env.step(&actions)?;
         episodes += out.episodes.len();
         steps += w.worlds;

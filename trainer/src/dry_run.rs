@@ -34,15 +34,10 @@ fn gib(b: f64) -> String {
     format!("{:.2} GiB", b / (1u64 << 30) as f64)
 }
 
-/// Deterministic pseudo-random values in [-1, 1).
+/// Deterministic standard-normal values (the trainer's own noise stream).
 fn fill(v: &mut [f32], seed: u64) {
-    let mut s = seed;
-    for x in v {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        *x = ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0;
-    }
+    use rand::SeedableRng;
+    train::standard_normal(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed), v);
 }
 
 /// Run the dry run for `cfg` on `reference`.

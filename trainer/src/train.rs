@@ -24,7 +24,7 @@ use policy_export::PolicyConfig;
 use policy_export::checkpoint::Checkpoint;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr_free::standard_normal;
+pub use rand_distr_free::standard_normal;
 use serde::{Deserialize, Serialize};
 use tch::Device::Cpu;
 use tch::Tensor;
