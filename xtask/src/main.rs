@@ -91,26 +91,28 @@ const ONNXRUNTIME: Dep = Dep {
     files: &[],
 };
 
+/// The wheels both libtorch builds come from: `torch` itself and the two CUDA runtime
+/// libraries `libtorch_cpu` links even on CPU-only use.
+const TORCH_WHEEL: Wheel = Wheel {
+    requirement: "torch==2.13.0",
+    file: "torch-2.13.0-cp311-cp311-manylinux_2_28_x86_64.whl",
+    sha256: "60fcdcb2f3876e21146cb4524ef06397d727ca9ad5f020818547e25075fe3cb7",
+};
+const CUDA_RUNTIME_WHEEL: Wheel = Wheel {
+    requirement: "nvidia-cuda-runtime==13.0.96",
+    file: "nvidia_cuda_runtime-13.0.96-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+    sha256: "7f82250d7782aa23b6cfe765ecc7db554bd3c2870c43f3d1821f1d18aebf0548",
+};
+const CUDA_CUPTI_WHEEL: Wheel = Wheel {
+    requirement: "nvidia-cuda-cupti==13.0.85",
+    file: "nvidia_cuda_cupti-13.0.85-py3-none-manylinux_2_25_x86_64.whl",
+    sha256: "4eb01c08e859bf924d222250d2e8f8b8ff6d3db4721288cf35d14252a4d933c8",
+};
+
 const LIBTORCH: Dep = Dep {
     folder: "libtorch-2.13.0",
     what: "libtorch 2.13.0 (CPU)",
-    wheels: &[
-        Wheel {
-            requirement: "torch==2.13.0",
-            file: "torch-2.13.0-cp311-cp311-manylinux_2_28_x86_64.whl",
-            sha256: "60fcdcb2f3876e21146cb4524ef06397d727ca9ad5f020818547e25075fe3cb7",
-        },
-        Wheel {
-            requirement: "nvidia-cuda-runtime==13.0.96",
-            file: "nvidia_cuda_runtime-13.0.96-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
-            sha256: "7f82250d7782aa23b6cfe765ecc7db554bd3c2870c43f3d1821f1d18aebf0548",
-        },
-        Wheel {
-            requirement: "nvidia-cuda-cupti==13.0.85",
-            file: "nvidia_cuda_cupti-13.0.85-py3-none-manylinux_2_25_x86_64.whl",
-            sha256: "4eb01c08e859bf924d222250d2e8f8b8ff6d3db4721288cf35d14252a4d933c8",
-        },
-    ],
+    wheels: &[TORCH_WHEEL, CUDA_RUNTIME_WHEEL, CUDA_CUPTI_WHEEL],
     members: &[
         (0, "torch/include/", "include"),
         (0, "torch/lib/libtorch_cpu.so", "lib/libtorch_cpu.so"),
@@ -137,21 +139,9 @@ const LIBTORCH_CUDA: Dep = Dep {
     folder: "libtorch-2.13.0",
     what: "libtorch 2.13.0 (CUDA 13)",
     wheels: &[
-        Wheel {
-            requirement: "torch==2.13.0",
-            file: "torch-2.13.0-cp311-cp311-manylinux_2_28_x86_64.whl",
-            sha256: "60fcdcb2f3876e21146cb4524ef06397d727ca9ad5f020818547e25075fe3cb7",
-        },
-        Wheel {
-            requirement: "nvidia-cuda-runtime==13.0.96",
-            file: "nvidia_cuda_runtime-13.0.96-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
-            sha256: "7f82250d7782aa23b6cfe765ecc7db554bd3c2870c43f3d1821f1d18aebf0548",
-        },
-        Wheel {
-            requirement: "nvidia-cuda-cupti==13.0.85",
-            file: "nvidia_cuda_cupti-13.0.85-py3-none-manylinux_2_25_x86_64.whl",
-            sha256: "4eb01c08e859bf924d222250d2e8f8b8ff6d3db4721288cf35d14252a4d933c8",
-        },
+        TORCH_WHEEL,
+        CUDA_RUNTIME_WHEEL,
+        CUDA_CUPTI_WHEEL,
         Wheel {
             requirement: "nvidia-cublas==13.1.1.3",
             file: "nvidia_cublas-13.1.1.3-py3-none-manylinux_2_27_x86_64.whl",
