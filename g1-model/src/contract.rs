@@ -369,6 +369,31 @@ impl ReferenceClock {
     }
 }
 
+/// The unified reward's tracking weight before the fade (the method: 0.5).
+pub const TRACKING_WEIGHT: f64 = 0.5;
+/// The fade of the tracking weight: the last this fraction of the time before τ.
+pub const TRACKING_FADE_FRACTION: f64 = 0.1;
+
+impl ReferenceClock {
+    /// The unified reward's tracking weight λ(τ, t) (the method): [`TRACKING_WEIGHT`] from the
+    /// episode's start, falling linearly to 0 over the last [`TRACKING_FADE_FRACTION`] of the
+    /// time before τ (from `0.9 τ` to `τ`), and 0 from τ on, so the weight reaches 0 exactly
+    /// where [`ReferenceClock::active`] switches and the reference block is masked. `t_s` is
+    /// episode time (the unified stage starts every episode at the reference's first frame).
+    /// A τ ≤ 0 (a task-reward-only episode) gives 0 throughout.
+    pub fn tracking_weight(&self) -> f64 {
+        if !self.active() || self.tau_s <= 0.0 {
+            return 0.0;
+        }
+        let fade_start = (1.0 - TRACKING_FADE_FRACTION) * self.tau_s;
+        if self.t_s <= fade_start {
+            TRACKING_WEIGHT
+        } else {
+            TRACKING_WEIGHT * (self.tau_s - self.t_s) / (self.tau_s - fade_start)
+        }
+    }
+}
+
 /// Rotate `v` by the inverse of a unit quaternion (wxyz): world → body.
 pub fn rotate_inverse(q_wxyz: &[f64; 4], v: &[f64; 3]) -> [f64; 3] {
     let [w, x, y, z] = *q_wxyz;
@@ -780,6 +805,50 @@ mod tests {
                 [1.0, 1.9, 0.0],
             ],
         }
+    }
+
+    #[test]
+    fn the_tracking_weight_is_half_then_fades_over_the_last_tenth_before_tau_and_is_zero_after() {
+        let at = |t_s: f64| {
+            ReferenceClock {
+                t_s,
+                tau_s: 2.0,
+                duration_s: 4.0,
+            }
+            .tracking_weight()
+        };
+        assert_eq!(at(0.0).to_bits(), 0.5f64.to_bits());
+        // t = 0.9 τ: the fade starts, the weight is still the full 0.5.
+        assert_eq!(at(1.8).to_bits(), 0.5f64.to_bits());
+        // Halfway through the fade, a quarter.
+        assert!((at(1.9) - 0.25).abs() < 1e-12, "{}", at(1.9));
+        // Just before τ, nearly 0; at τ and after, exactly 0 — where the mask starts.
+        assert!(at(2.0 - 1e-9) > 0.0 && at(2.0 - 1e-9) < 1e-6);
+        assert_eq!(at(2.0), 0.0);
+        assert_eq!(at(3.0), 0.0);
+        // Monotone non-increasing across the fade.
+        let mut prev = f64::INFINITY;
+        for k in 0..=200 {
+            let w = at(k as f64 * 0.015);
+            assert!(w <= prev && (0.0..=0.5).contains(&w));
+            prev = w;
+        }
+        // The weight is zero exactly when the reference block is masked.
+        for t_s in [1.99, 2.0, 2.01] {
+            let c = ReferenceClock {
+                t_s,
+                tau_s: 2.0,
+                duration_s: 4.0,
+            };
+            assert_eq!(c.tracking_weight() == 0.0, !c.active());
+        }
+        // τ = 0: a task-reward-only episode, no tracking weight at all.
+        let c = ReferenceClock {
+            t_s: 0.0,
+            tau_s: 0.0,
+            duration_s: 4.0,
+        };
+        assert_eq!(c.tracking_weight(), 0.0);
     }
 
     #[test]

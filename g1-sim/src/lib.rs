@@ -686,6 +686,20 @@ impl BatchSim {
     }
 }
 
+/// Perturb joint positions by uniform noise of half-width `half_width_rad`, drawn joint by
+/// joint in motor order from `rng`, clamped to the joint ranges: the reset noise of the
+/// trainer's episodes, shared so that the runtime's simulated run can start exactly where an
+/// evaluation episode starts.
+pub fn perturb_joints(rng: &mut impl Rng, q_rad: &mut [f64; NUM_JOINTS], half_width_rad: f64) {
+    for (q, spec) in q_rad.iter_mut().zip(&JOINTS) {
+        *q = spec.clamp_q(*q + half_width_rad * rng.random_range(-1.0..=1.0));
+    }
+}
+
+/// The seed of `trainer eval`'s episodes: episode `i` of its first round is world `i`, drawn
+/// from [`world_rng`]`(EVAL_SEED, i)`.
+pub const EVAL_SEED: u64 = 12_345;
+
 /// The random generator of world `i` under `seed` (independent streams per world).
 pub fn world_rng(seed: u64, i: usize) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -101,6 +101,16 @@ fn vec3(s: &[f64]) -> [f32; 3] {
 
 impl<O: SubstepObserver> Hal for SimHal<O> {
     fn read(&mut self, state: &mut LowState) -> Result<(), HalError> {
+        // MuJoCo evaluates sensors at the start of `mj_step`, so after a control period the
+        // IMU's orientation and gyro would be one physics step older than the joints and the
+        // base. `mj_forward` recomputes the derived quantities (sensors included) of the current
+        // state without changing the state or the solver's warm start, so the robot is read as
+        // the trainer observes it (the runtime agrees with `trainer eval` to float rounding,
+        // `tests/tests/runtime_unified.rs`).
+        self.world
+            .data_mut()
+            .forward()
+            .map_err(|_| HalError::Backend)?;
         let s = self.world.state();
         let d = self.world.data();
         let tau = self.world.applied_torques_nm();

@@ -1,19 +1,25 @@
 //! # plot: PNG figures without system fonts or native libraries
 //!
-//! Two kinds of figure, both drawn on a plain RGB8 [`Canvas`] (no anti-aliasing) with an embedded
-//! public-domain 8×8 bitmap font and written with the pure-Rust `png` encoder:
+//! Figures drawn on a plain RGB8 [`Canvas`] (no anti-aliasing) with an embedded public-domain 8×8
+//! bitmap font and written with the pure-Rust `png` encoder:
 //!
 //! - [`line_charts`]: a grid of line charts (training and metric curves) with nice ticks, labels
 //!   and a legend;
+//! - [`annotated_charts`]: the same charts with shaded vertical [`Band`]s, vertical [`VLine`]s, a
+//!   fixed y range and point markers (a success-vs-release-time sweep with its window and
+//!   threshold marked);
+//! - [`bar_chart`]: a grouped bar chart (categories × series) with value labels;
 //! - [`figure_strip`]: a grid of stick-figure panels (human and robot poses) in one isotropic
 //!   metric scale, with an optional ground line.
 //!
 //! Files are written atomically (`<path>.tmp`, then renamed).
 
+mod bar;
 mod canvas;
 
 use std::path::Path;
 
+pub use bar::{BarChart, BarGroup, bar_chart};
 pub use canvas::Canvas;
 
 /// Errors writing a figure; each names the file.
@@ -42,6 +48,19 @@ pub enum PlotError {
         path: String,
         /// What is wrong.
         reason: String,
+    },
+    /// A bar group's values do not match the chart's series (one value per series name and
+    /// colour).
+    #[error("{path}: bar group {group:?} has {values} values for {series} series")]
+    BarShape {
+        /// The file.
+        path: String,
+        /// The group's label.
+        group: String,
+        /// How many values the group has.
+        values: usize,
+        /// How many series the chart has.
+        series: usize,
     },
 }
 
@@ -228,14 +247,131 @@ pub fn line_charts(path: &Path, charts: &[Chart], columns: usize) -> Result<(), 
     let (cols, w, h) = grid(path, charts.len(), columns, CHART_PX)?;
     let mut canvas = Canvas::new(w, h, WHITE);
     for (i, chart) in charts.iter().enumerate() {
-        let (col, row) = ((i % cols) as i64, (i / cols) as i64);
-        let origin = (col * i64::from(CHART_PX.0), row * i64::from(CHART_PX.1));
-        draw_chart(&mut canvas, origin, chart);
+        draw_chart(&mut canvas, cell_origin(i, cols), chart, Decor::default());
     }
     canvas.save_png(path)
 }
 
-fn draw_chart(c: &mut Canvas, (ox, oy): (i64, i64), chart: &Chart) {
+/// A shaded vertical band across the plot area of an [`AnnotatedChart`], drawn under the grid
+/// and the curves (a window such as the point-of-no-return range).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    /// The x range covered, in either order; a band with a non-finite end is skipped.
+    pub x: (f64, f64),
+    /// Fill colour, drawn as given (pick a light one so that the curves stay visible).
+    pub color: [u8; 3],
+    /// Legend entry; empty for none.
+    pub label: String,
+}
+
+/// A vertical line across the plot area of an [`AnnotatedChart`], drawn over the curves (a
+/// threshold such as τ*, or a release time); a line at a non-finite x is skipped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VLine {
+    /// Where the line is, in x units.
+    pub x: f64,
+    /// Line colour.
+    pub color: [u8; 3],
+    /// Dashed (6 px on, 4 px off) rather than solid.
+    pub dashed: bool,
+    /// Text drawn beside the top of the line and in the legend; empty for none.
+    pub label: String,
+}
+
+/// A line-chart panel with annotations, for [`annotated_charts`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnnotatedChart {
+    /// The panel: title, axis labels and curves, drawn as [`line_charts`] draws them.
+    pub chart: Chart,
+    /// Shaded vertical bands, under the curves.
+    pub bands: Vec<Band>,
+    /// Vertical lines, over the curves.
+    pub vlines: Vec<VLine>,
+    /// A fixed y axis `(lo, hi)`, finite with `lo < hi` (such as `(0.0, 1.0)` for rates); curves
+    /// outside it are clipped. `None` fits the axis to the points.
+    pub y_range: Option<(f64, f64)>,
+    /// Draws a small filled circle at every finite point (for sweeps with few points).
+    pub markers: bool,
+}
+
+/// Writes a grid of annotated line charts, `columns` per row (0 counts as 1), each panel
+/// 480×300 px, to the PNG `path`: each panel as [`line_charts`] draws it (with no annotations the
+/// pixels are the same), plus its bands and vertical lines, included in the x range and the
+/// legend, its fixed y range if any, and point markers if asked for.
+///
+/// Fails with [`PlotError::Invalid`], writing nothing, if a `y_range` is not finite with
+/// `lo < hi`.
+pub fn annotated_charts(
+    path: &Path,
+    charts: &[AnnotatedChart],
+    columns: usize,
+) -> Result<(), PlotError> {
+    for (i, a) in charts.iter().enumerate() {
+        if let Some(range) = a.y_range.filter(|r| !valid_range(*r)) {
+            return Err(PlotError::Invalid {
+                path: path.display().to_string(),
+                reason: format!(
+                    "chart {i} ({:?}): y_range {range:?} must be finite with lo < hi",
+                    a.chart.title
+                ),
+            });
+        }
+    }
+    let (cols, w, h) = grid(path, charts.len(), columns, CHART_PX)?;
+    let mut canvas = Canvas::new(w, h, WHITE);
+    for (i, a) in charts.iter().enumerate() {
+        let decor = Decor {
+            bands: &a.bands,
+            vlines: &a.vlines,
+            y_range: a.y_range,
+            markers: a.markers,
+        };
+        draw_chart(&mut canvas, cell_origin(i, cols), &a.chart, decor);
+    }
+    canvas.save_png(path)
+}
+
+/// Whether `(lo, hi)` is a usable axis range: finite, `lo < hi`, with a finite span.
+fn valid_range((lo, hi): (f64, f64)) -> bool {
+    lo.is_finite() && hi.is_finite() && hi > lo && (hi - lo).is_finite()
+}
+
+/// Top-left corner of chart cell `i` in a grid of `cols` columns.
+fn cell_origin(i: usize, cols: usize) -> (i64, i64) {
+    let (col, row) = ((i % cols) as i64, (i / cols) as i64);
+    (col * i64::from(CHART_PX.0), row * i64::from(CHART_PX.1))
+}
+
+/// The annotations of one chart panel; the default (none) is a plain [`line_charts`] panel.
+#[derive(Debug, Default, Clone, Copy)]
+struct Decor<'a> {
+    bands: &'a [Band],
+    vlines: &'a [VLine],
+    y_range: Option<(f64, f64)>,
+    markers: bool,
+}
+
+/// A legend entry's swatch.
+enum Key {
+    /// A curve: a short thick line.
+    Curve,
+    /// A band: a filled box.
+    Band,
+    /// A vertical line, dashed or not.
+    Line(bool),
+}
+
+/// A darker shade of `color` (band swatch outlines).
+fn darker(color: [u8; 3]) -> [u8; 3] {
+    color.map(|v| (u16::from(v) * 3 / 4) as u8)
+}
+
+/// Whether the rectangles `(x, y, w, h)` overlap.
+fn overlaps(a: (i64, i64, i64, i64), b: (i64, i64, i64, i64)) -> bool {
+    a.0 < b.0 + b.2 && b.0 < a.0 + a.2 && a.1 < b.1 + b.3 && b.1 < a.1 + a.3
+}
+
+fn draw_chart(c: &mut Canvas, (ox, oy): (i64, i64), chart: &Chart, decor: Decor<'_>) {
     let (pw, ph) = (i64::from(CHART_PX.0), i64::from(CHART_PX.1));
     let (x0, x1) = (ox + MARGIN.0, ox + pw - MARGIN.1);
     let (y0, y1) = (oy + MARGIN.2, oy + ph - MARGIN.3);
@@ -247,12 +383,29 @@ fn draw_chart(c: &mut Canvas, (ox, oy): (i64, i64), chart: &Chart) {
             .flat_map(|s| &s.points)
             .filter(|p| ok(p))
     };
-    let (xlo, xhi) = padded_range(finite().map(|p| p.0), 0.0);
-    let (ylo, yhi) = padded_range(finite().map(|p| p.1), 0.05);
+    let bands = || {
+        let bands = decor.bands.iter().filter(|b| ok(&b.x));
+        bands.map(|b| (b.x.0.min(b.x.1), b.x.1.max(b.x.0), b))
+    };
+    let vlines = || decor.vlines.iter().filter(|l| l.x.is_finite());
+    let band_x = bands().flat_map(|(lo, hi, _)| [lo, hi]);
+    let xs = finite().map(|p| p.0).chain(band_x);
+    let (xlo, xhi) = padded_range(xs.chain(vlines().map(|l| l.x)), 0.0);
+    let (ylo, yhi) = match decor.y_range {
+        Some(range) => range,
+        None => padded_range(finite().map(|p| p.1), 0.05),
+    };
     let map = |(x, y): (f64, f64)| {
         let u = x0 as f64 + (x - xlo) / (xhi - xlo) * (x1 - x0) as f64;
         (u, y1 as f64 - (y - ylo) / (yhi - ylo) * (y1 - y0) as f64)
     };
+    let column = |x: f64| map((x, ylo)).0.round() as i64;
+    c.set_clip(Some((x0, y0, x1, y1)));
+    for (lo, hi, band) in bands() {
+        let (a, b) = (column(lo), column(hi));
+        c.fill_rect(a, y0, (b - a).max(1), y1 - y0, band.color);
+    }
+    c.set_clip(None);
     let (xt, yt) = (nice_ticks(xlo, xhi, 6), nice_ticks(ylo, yhi, 6));
     for (&t, label) in xt.iter().zip(tick_labels(&xt)) {
         let u = map((t, ylo)).0.round() as i64;
@@ -287,6 +440,23 @@ fn draw_chart(c: &mut Canvas, (ox, oy): (i64, i64), chart: &Chart) {
             }
             prev = cur;
         }
+        if decor.markers {
+            for (u, v) in s.points.iter().filter(|p| ok(p)).map(|p| map(*p)) {
+                c.fill_circle(u, v, 3.0, s.color);
+            }
+        }
+    }
+    // Lines 2 px wide, centred on their x; dashes start at the top.
+    let line_left = |x: f64| (map((x, ylo)).0 - 1.0).round() as i64;
+    for line in vlines() {
+        let u = line_left(line.x);
+        if line.dashed {
+            for v in (y0..y1).step_by(10) {
+                c.fill_rect(u, v, 2, 6.min(y1 - v), line.color);
+            }
+        } else {
+            c.fill_rect(u, y0, 2, y1 - y0, line.color);
+        }
     }
     c.set_clip(None);
     c.rect_outline(x0, y0, x1 - x0 + 1, y1 - y0 + 1, FRAME);
@@ -299,16 +469,56 @@ fn draw_chart(c: &mut Canvas, (ox, oy): (i64, i64), chart: &Chart) {
     c.text_centered((x0 + x1) / 2, y1 + 20, &chart.x_label, 1, INK);
     let y_mid = (y0 + y1 + Canvas::text_width(&chart.y_label, 1)) / 2;
     c.text_vertical(ox + 4, y_mid, &chart.y_label, 1, INK);
-    let names = chart.series.iter().map(|s| Canvas::text_width(&s.name, 1));
-    if let Some(widest) = names.max() {
-        let (bw, bh) = (widest + 30, chart.series.len() as i64 * 12 + 6);
+    let curves = chart.series.iter().map(|s| (&*s.name, s.color, Key::Curve));
+    let labelled = |label: &str| !label.is_empty();
+    let band_keys = bands()
+        .map(|(_, _, b)| (&*b.label, b.color, Key::Band))
+        .filter(|k| labelled(k.0));
+    let line_keys = vlines()
+        .map(|l| (&*l.label, l.color, Key::Line(l.dashed)))
+        .filter(|k| labelled(k.0));
+    let keys: Vec<_> = curves.chain(band_keys).chain(line_keys).collect();
+    // Rectangles text must avoid: the legend, then the line labels placed so far.
+    let mut taken = Vec::new();
+    if let Some(widest) = keys.iter().map(|k| Canvas::text_width(k.0, 1)).max() {
+        let (bw, bh) = (widest + 30, keys.len() as i64 * 12 + 6);
         let (bx, by) = (x1 - bw - 6, y0 + 6);
         c.fill_rect(bx, by, bw, bh, WHITE);
         c.rect_outline(bx, by, bw, bh, FRAME);
-        for (k, s) in chart.series.iter().enumerate() {
+        for (k, (name, color, key)) in keys.iter().enumerate() {
             let cy = by + 8 + k as i64 * 12;
-            c.fill_rect(bx + 4, cy - 1, 16, 3, s.color);
-            c.text(bx + 24, cy - 4, &s.name, 1, INK);
+            match key {
+                Key::Curve => c.fill_rect(bx + 4, cy - 1, 16, 3, *color),
+                Key::Band => {
+                    c.fill_rect(bx + 4, cy - 3, 16, 7, *color);
+                    c.rect_outline(bx + 4, cy - 3, 16, 7, darker(*color));
+                }
+                Key::Line(true) => {
+                    c.fill_rect(bx + 4, cy - 1, 6, 2, *color);
+                    c.fill_rect(bx + 14, cy - 1, 6, 2, *color);
+                }
+                Key::Line(false) => c.fill_rect(bx + 4, cy - 1, 16, 2, *color),
+            }
+            c.text(bx + 24, cy - 4, name, 1, INK);
+        }
+        taken.push((bx, by, bw, bh));
+    }
+    // Line labels beside the top of their line (right of it where they fit, else left), moved
+    // down past the legend and earlier labels; one that no longer fits in the plot is dropped.
+    for line in vlines().filter(|l| labelled(&l.label)) {
+        let (u, tw) = (line_left(line.x), Canvas::text_width(&line.label, 1));
+        let lx = if u + 5 + tw <= x1 - 2 {
+            u + 5
+        } else {
+            u - 3 - tw
+        };
+        let mut rect = (lx - 1, y0 + 3, tw + 2, 10);
+        while let Some(r) = taken.iter().find(|r| overlaps(rect, **r)) {
+            rect.1 = r.1 + r.3 + 1;
+        }
+        if rect.1 + rect.3 < y1 {
+            c.text(lx, rect.1 + 1, &line.label, 1, INK);
+            taken.push(rect);
         }
     }
 }
@@ -377,16 +587,16 @@ mod tests {
     use std::fs::{self, File};
     use std::path::PathBuf;
 
-    fn temp(name: &str) -> PathBuf {
+    pub(crate) fn temp(name: &str) -> PathBuf {
         std::env::temp_dir().join(format!("tracc-plot-{}-{name}.png", std::process::id()))
     }
 
     /// A decoded RGB8 image.
-    struct Img(u32, u32, Vec<u8>);
+    pub(crate) struct Img(pub(crate) u32, pub(crate) u32, pub(crate) Vec<u8>);
 
     impl Img {
         /// Decodes the PNG at `path` and removes the file.
-        fn take(path: &Path) -> Self {
+        pub(crate) fn take(path: &Path) -> Self {
             let file = std::io::BufReader::new(File::open(path).unwrap());
             let mut reader = png::Decoder::new(file).read_info().unwrap();
             let mut buf = vec![0; reader.output_buffer_size().unwrap()];
@@ -397,13 +607,17 @@ mod tests {
         }
 
         /// `(x, y)` of the pixels of `color` in `[x0, x1) × [y0, y1)`.
-        fn find(&self, (x0, y0, x1, y1): (u32, u32, u32, u32), color: [u8; 3]) -> Vec<(u32, u32)> {
+        pub(crate) fn find(
+            &self,
+            (x0, y0, x1, y1): (u32, u32, u32, u32),
+            color: [u8; 3],
+        ) -> Vec<(u32, u32)> {
             let at = |&(x, y): &(u32, u32)| (y * self.0 + x) as usize * 3;
             let all = (y0..y1).flat_map(|y| (x0..x1).map(move |x| (x, y)));
             all.filter(|p| self.2[at(p)..at(p) + 3] == color).collect()
         }
 
-        fn count(&self, rect: (u32, u32, u32, u32), color: [u8; 3]) -> usize {
+        pub(crate) fn count(&self, rect: (u32, u32, u32, u32), color: [u8; 3]) -> usize {
             self.find(rect, color).len()
         }
     }
@@ -562,6 +776,214 @@ mod tests {
         );
         line_charts(&path, &[], 3).unwrap();
         assert_eq!(Img::take(&path).0, 480);
+    }
+
+    fn annotated(chart: Chart, bands: Vec<Band>, vlines: Vec<VLine>) -> AnnotatedChart {
+        AnnotatedChart {
+            chart,
+            bands,
+            vlines,
+            y_range: None,
+            markers: false,
+        }
+    }
+
+    fn band(x: (f64, f64), color: [u8; 3], label: &str) -> Band {
+        let label = label.into();
+        Band { x, color, label }
+    }
+
+    fn vline(x: f64, color: [u8; 3], dashed: bool, label: &str) -> VLine {
+        let label = label.into();
+        VLine {
+            x,
+            color,
+            dashed,
+            label,
+        }
+    }
+
+    #[test]
+    fn annotated_charts_without_annotations_match_line_charts() {
+        let (plain, annot) = (temp("same-plain"), temp("same-annot"));
+        let sine: Vec<_> = (0..120)
+            .map(|i| (i as f64, (i as f64 / 9.0).sin()))
+            .collect();
+        let (nan, gappy) = (f64::NAN, [(0.0, 1.0), (1.0, f64::NAN), (2.0, 3.0)]);
+        let charts = [
+            chart("sine", vec![series("s", PALETTE[0], &sine)]),
+            chart(
+                "gappy",
+                vec![
+                    series("g", PALETTE[1], &gappy),
+                    series("lone", PALETTE[2], &[(nan, 0.0), (1.5, 2.0)]),
+                ],
+            ),
+            chart(
+                "",
+                vec![series("flat", PALETTE[3], &[(0.0, 7.0), (1.0, 7.0)])],
+            ),
+            chart("empty", vec![]),
+            chart("no points", vec![series("none", PALETTE[4], &[])]),
+        ];
+        line_charts(&plain, &charts, 2).unwrap();
+        let wrapped: Vec<_> = charts
+            .iter()
+            .map(|c| annotated(c.clone(), vec![], vec![]))
+            .collect();
+        annotated_charts(&annot, &wrapped, 2).unwrap();
+        assert_eq!(fs::read(&plain).unwrap(), fs::read(&annot).unwrap());
+        let (a, b) = (Img::take(&plain), Img::take(&annot));
+        assert_eq!((a.0, a.1), (960, 900));
+        assert!(a.0 == b.0 && a.1 == b.1 && a.2 == b.2, "same pixels");
+    }
+
+    /// Plot-area column of `x` in a panel at the origin whose x axis spans `0..10`.
+    fn column(x: f64) -> u32 {
+        (78.0 + x / 10.0 * 388.0).round() as u32
+    }
+
+    #[test]
+    fn annotated_charts_draw_bands_lines_and_markers() {
+        let path = temp("annotated");
+        let (pink, dash, solid) = ([255, 224, 224], [200, 0, 200], [0, 150, 150]);
+        let rising: Vec<_> = (0..=10).map(|i| (i as f64, i as f64 / 10.0)).collect();
+        let mut fig = annotated(
+            chart("success", vec![series("rate", PALETTE[0], &rising)]),
+            vec![
+                band((5.0, 3.0), pink, "window"),
+                band((f64::NAN, 1.0), PALETTE[5], "skipped"),
+            ],
+            vec![
+                vline(6.0, dash, true, "tau*"),
+                vline(f64::INFINITY, PALETTE[6], false, "skipped"),
+            ],
+        );
+        fig.y_range = Some((0.0, 2.0));
+        fig.markers = true;
+        let mut jerk = annotated(
+            chart(
+                "jerk",
+                vec![series("j", PALETTE[1], &[(-1.0, 0.0), (1.0, 0.0)])],
+            ),
+            vec![],
+            vec![vline(0.0, solid, false, "release")],
+        );
+        jerk.chart
+            .series
+            .push(series("k", PALETTE[2], &[(-1.0, 5.0)]));
+        let mut plain = fig.clone();
+        plain.markers = false;
+        annotated_charts(&path, &[fig, jerk, plain], 2).unwrap();
+        let img = Img::take(&path);
+        assert_eq!((img.0, img.1), (960, 600));
+        // The band fills its columns of the plot area (below the legend), and no others.
+        let rows = (100, 262);
+        let (a, b) = (column(3.0), column(5.0));
+        let inside = img.find((a, rows.0, b, rows.1), pink);
+        assert!(inside.len() > (b - a) as usize * 100, "{}", inside.len());
+        assert_eq!(img.count((0, rows.0, a, rows.1), pink), 0);
+        assert_eq!(img.count((b, rows.0, 480, rows.1), pink), 0);
+        assert!(
+            img.count((a, 0, b, 300), PALETTE[0]) > 20,
+            "curve over band"
+        );
+        assert!(
+            img.count((0, 0, 480, 300), PALETTE[5]) == 0,
+            "NaN band skipped"
+        );
+        assert!(
+            img.count((0, 0, 480, 300), PALETTE[6]) == 0,
+            "infinite line skipped"
+        );
+        // The fixed y range 0..2 puts y = 1 (x = 10) half way up, at the right edge.
+        let top = img.find((440, 28, 466, 264), PALETTE[0]);
+        let high = top.iter().map(|p| p.1).min().unwrap();
+        assert!(
+            (140..=150).contains(&high),
+            "top of the curve at row {high}"
+        );
+        // The dashed line: alternating runs down its column.
+        let u = column(6.0) - 1;
+        let col: Vec<bool> = (29..263)
+            .map(|y| img.find((u, y, u + 1, y + 1), dash).len() == 1)
+            .collect();
+        let on = col.iter().filter(|p| **p).count();
+        let runs = col.windows(2).filter(|w| w[0] != w[1]).count();
+        assert!(
+            on > col.len() * 2 / 5 && on < col.len() * 3 / 4,
+            "{on} of {}",
+            col.len()
+        );
+        assert!(runs >= 40, "{runs} transitions");
+        assert_eq!(img.count((u + 2, 29, u + 6, 263), dash), 0, "2 px wide");
+        assert!(
+            img.count((u + 4, 28, u + 40, 42), INK) > 10,
+            "label beside the top"
+        );
+        // Markers add pixels in the series colour.
+        let (with, without) = (
+            img.count((0, 0, 480, 300), PALETTE[0]),
+            img.count((0, 300, 480, 600), PALETTE[0]),
+        );
+        assert!(with > without + 100, "markers: {with} vs {without}");
+        // The solid line spans its column (range -1..1, so 0 is mid-plot), over the curve.
+        let u = 480 + 78 + 194 - 1;
+        assert_eq!(
+            img.count((u, 29, u + 1, 264), solid),
+            264 - 29,
+            "inside the frame"
+        );
+        assert!(
+            img.count((480 + 340, 34, 480 + 466, 80), solid) > 10,
+            "in the legend"
+        );
+    }
+
+    #[test]
+    fn annotated_charts_place_labels_clear_of_the_legend() {
+        let path = temp("labels");
+        let line = |x, label| vline(x, INK, false, label);
+        let charts = [annotated(
+            chart(
+                "t",
+                vec![series(
+                    "a long series name",
+                    PALETTE[0],
+                    &[(0.0, 0.0), (10.0, 1.0)],
+                )],
+            ),
+            vec![],
+            vec![line(10.0, "right edge"), line(9.5, "near"), line(0.0, "")],
+        )];
+        annotated_charts(&path, &charts, 1).unwrap();
+        let img = Img::take(&path);
+        // The legend (3 entries) covers rows 34..76 at the right; both labels go left of their
+        // lines and below it, one under the other.
+        let left = (78, 77, column(9.5) - 2, 110);
+        assert!(img.count(left, INK) > 60, "{}", img.count(left, INK));
+    }
+
+    #[test]
+    fn annotated_charts_reject_a_bad_y_range() {
+        let path = temp("bad-range");
+        for range in [
+            (1.0, 1.0),
+            (1.0, 0.0),
+            (0.0, f64::NAN),
+            (-f64::MAX, f64::MAX),
+        ] {
+            let mut a = annotated(chart("rates", vec![]), vec![], vec![]);
+            a.y_range = Some(range);
+            let err = annotated_charts(&path, &[a], 1).unwrap_err();
+            assert!(matches!(err, PlotError::Invalid { .. }), "{err}");
+            let msg = err.to_string();
+            assert!(
+                msg.contains(&*path.display().to_string()) && msg.contains("rates"),
+                "{msg}"
+            );
+        }
+        assert!(!path.exists());
     }
 
     fn view() -> View {

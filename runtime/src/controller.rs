@@ -176,6 +176,8 @@ impl Controller {
         rec.t_ns = libm::round(t_s * 1e9) as u64;
         rec.state = state.copied();
         rec.estop = estop;
+        // Filled by the caller after the command ran, where its backend has a task layer.
+        rec.task = None;
         rec.obs.clear();
         rec.action = [0.0; ACTION_DIM];
         self.tick += 1;

@@ -2,14 +2,19 @@
 //!
 //! - [`controller`]: the fixed-step tick with its safety layer (`no_std`, allocation-free);
 //! - [`log`]: the tick log: a magic + format-version header, then one checksummed postcard
-//!   record per tick (state, observation, action, command, safety state); a reader that reports
+//!   record per tick (state, observation, action, command, safety state, the backend's
+//!   task-layer report); a reader of every format version from 1 on that reports
 //!   a truncated or corrupt log at the record where it breaks and still yields the intact
-//!   prefix.
+//!   prefix;
+//! - `app` (feature `cli`): what the `runtime` command does — τ resolution, the simulated
+//!   run's start state, the 30 Hz loop with its log, replay, and a run's verdict from its log.
 //!
 //! The record encoding is `no_std` and writes into caller-owned buffers; file I/O needs `std`.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 
+#[cfg(feature = "cli")]
+pub mod app;
 pub mod controller;
 pub mod log;
 

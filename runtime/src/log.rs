@@ -7,6 +7,16 @@
 //! ```
 //! CRC-32 is the IEEE polynomial (`crc32fast`). Records are encoded into a caller-owned
 //! buffer of [`MAX_RECORD_BYTES`], so logging a tick allocates nothing.
+//!
+//! ## Format versions
+//! - 1: the first format.
+//! - 2: each record ends with the backend's task-layer report ([`TickRecord::task`], `None`
+//!   where the backend has no task layer), and the reference motion is sampled as the trainer
+//!   samples it (interpolated between frames; version 1 took the frame at or before the tick).
+//!
+//! This build writes version [`FORMAT_VERSION`] and reads every version from
+//! [`OLDEST_READABLE_VERSION`] on (version-1 records read with no task report); others are
+//! refused with [`LogError::Version`] naming the file's version.
 
 use g1_model::contract::{ACTION_DIM, MAX_OBS_DIM};
 use hal::{LowCommand, LowState};
@@ -14,8 +24,10 @@ use serde::{Deserialize, Serialize};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"TRACCLOG";
-/// Log format version; bump on any change of the header or record layout.
-pub const FORMAT_VERSION: u32 = 1;
+/// Log format version; bump on any change of the header or record layout (module docs).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest format version this build still reads.
+pub const OLDEST_READABLE_VERSION: u32 = 1;
 /// Upper bound of one encoded record (postcard varints make records smaller).
 pub const MAX_RECORD_BYTES: usize = 8192;
 /// Upper bound of the encoded header metadata.
@@ -70,6 +82,38 @@ pub enum DampingReason {
     TaskObservation,
 }
 
+/// Names of the events in [`TaskReport::events`]: bit `i` is the event named `EVENT_NAMES[i]`
+/// (the task layer's `task::Event` names; frozen with the log format).
+pub const EVENT_NAMES: [&str; 7] = [
+    "strike",
+    "ball-contact",
+    "ball-in-goal",
+    "inversion",
+    "bilateral-palm-contact",
+    "on-box-top",
+    "on-log",
+];
+
+/// What the backend's task layer (the in-process simulation's `task::TaskTracker`, judging at
+/// physics rate) reports **after** a tick's command ran its control period: the state a run's
+/// task verdict is taken from. Not an input of the controller (replay ignores it).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct TaskReport {
+    /// Time of the task layer's episode, s (physics steps × physics period).
+    pub t_s: f64,
+    /// The robot has fallen (latched: a trunk collider touched the floor or an object, or the
+    /// pelvis came within 0.3 m of the support under it).
+    pub fallen: bool,
+    /// Table IV's success hold was reached (latched; a success also needs `!fallen`).
+    pub success_latched: bool,
+    /// When it latched, s of the task layer's episode.
+    pub success_t_s: Option<f64>,
+    /// Consecutive time the success condition has held, s.
+    pub hold_s: f64,
+    /// Latched events, one bit each in [`EVENT_NAMES`] order.
+    pub events: u8,
+}
+
 /// Everything about one control tick.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TickRecord {
@@ -89,6 +133,38 @@ pub struct TickRecord {
     pub command: LowCommand,
     /// Safety state after this tick.
     pub safety: Safety,
+    /// The backend's task-layer report after this tick's control period (format 2; `None`
+    /// from a backend without a task layer, e.g. shared memory, and in version-1 logs).
+    pub task: Option<TaskReport>,
+}
+
+/// A version-1 record (no task report).
+#[derive(Deserialize)]
+struct TickRecordV1 {
+    tick: u64,
+    t_ns: u64,
+    state: Option<LowState>,
+    estop: bool,
+    obs: heapless::Vec<f32, MAX_OBS_DIM>,
+    action: [f32; ACTION_DIM],
+    command: LowCommand,
+    safety: Safety,
+}
+
+impl From<TickRecordV1> for TickRecord {
+    fn from(r: TickRecordV1) -> TickRecord {
+        TickRecord {
+            tick: r.tick,
+            t_ns: r.t_ns,
+            state: r.state,
+            estop: r.estop,
+            obs: r.obs,
+            action: r.action,
+            command: r.command,
+            safety: r.safety,
+            task: None,
+        }
+    }
 }
 
 pub use heapless;
@@ -105,6 +181,7 @@ impl Default for TickRecord {
             action: [0.0; ACTION_DIM],
             command: LowCommand::default(),
             safety: Safety::Running,
+            task: None,
         }
     }
 }
@@ -145,7 +222,7 @@ impl core::fmt::Display for LogError {
             LogError::BadMagic => write!(f, "not a tracc log (bad magic)"),
             LogError::Version { found } => write!(
                 f,
-                "log format version {found}, this build reads {FORMAT_VERSION}"
+                "log format version {found}: this build reads versions {OLDEST_READABLE_VERSION} to {FORMAT_VERSION}"
             ),
             LogError::BadHeader => write!(f, "log header is truncated or corrupt"),
             LogError::Truncated { record, offset } => {
@@ -204,11 +281,16 @@ fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
 
 /// Decode the header; returns the metadata and where the records start.
 pub fn decode_header(bytes: &[u8]) -> Result<(LogMeta, usize), LogError> {
+    decode_header_versioned(bytes).map(|(meta, start, _)| (meta, start))
+}
+
+/// Decode the header; returns the metadata, where the records start and the format version.
+pub fn decode_header_versioned(bytes: &[u8]) -> Result<(LogMeta, usize, u32), LogError> {
     if bytes.len() < 8 || bytes[..8] != MAGIC {
         return Err(LogError::BadMagic);
     }
     let version = u32_at(bytes, 8).ok_or(LogError::BadHeader)?;
-    if version != FORMAT_VERSION {
+    if !(OLDEST_READABLE_VERSION..=FORMAT_VERSION).contains(&version) {
         return Err(LogError::Version { found: version });
     }
     let n = u32_at(bytes, 12).ok_or(LogError::BadHeader)? as usize;
@@ -218,7 +300,7 @@ pub fn decode_header(bytes: &[u8]) -> Result<(LogMeta, usize), LogError> {
         return Err(LogError::BadHeader);
     }
     let meta = postcard::from_bytes(body).map_err(|_| LogError::BadHeader)?;
-    Ok((meta, 20 + n))
+    Ok((meta, 20 + n, version))
 }
 
 /// Iterator over the records of a log body; yields the intact prefix, then at most one error.
@@ -228,15 +310,28 @@ pub struct Records<'a> {
     at: usize,
     index: u64,
     done: bool,
+    version: u32,
 }
 
-/// Iterate over the records starting at byte `start` (from [`decode_header`]).
+/// Iterate over the records starting at byte `start` (from [`decode_header`]). The records are
+/// read in the format version of the header `bytes` starts with (this build's version when
+/// `bytes` holds records only).
 pub fn records(bytes: &[u8], start: usize) -> Records<'_> {
+    let version = match decode_header_versioned(bytes) {
+        Ok((_, _, v)) => v,
+        Err(_) => FORMAT_VERSION,
+    };
+    records_of_version(bytes, start, version)
+}
+
+/// Iterate over records of format `version` starting at byte `start`.
+pub fn records_of_version(bytes: &[u8], start: usize, version: u32) -> Records<'_> {
     Records {
         bytes,
         at: start,
         index: 0,
         done: false,
+        version,
     }
 }
 
@@ -268,7 +363,12 @@ impl Iterator for Records<'_> {
         if c != crc(body) {
             return fail(self, LogError::Corrupt { record, offset });
         }
-        match postcard::from_bytes(body) {
+        let decoded = if self.version == 1 {
+            postcard::from_bytes::<TickRecordV1>(body).map(TickRecord::from)
+        } else {
+            postcard::from_bytes(body)
+        };
+        match decoded {
             Ok(rec) => {
                 self.at += 8 + n;
                 self.index += 1;
@@ -370,6 +470,12 @@ mod tests {
             } else {
                 Safety::Running
             },
+            task: tick.is_multiple_of(2).then_some(TaskReport {
+                t_s: tick as f64 / 30.0,
+                hold_s: f64::from(x),
+                events: tick as u8,
+                ..TaskReport::default()
+            }),
         }
     }
 
@@ -385,7 +491,7 @@ mod tests {
     fn golden_header_bytes() {
         let mut buf = [0u8; 256];
         let n = encode_header(&meta(), &mut buf).unwrap();
-        assert_eq!(&buf[..12], b"TRACCLOG\x01\x00\x00\x00");
+        assert_eq!(&buf[..12], b"TRACCLOG\x02\x00\x00\x00");
         let len = u32::from_le_bytes([buf[12], buf[13], buf[14], buf[15]]) as usize;
         assert_eq!(n, 20 + len);
         // task (len 8 + "football"), sha (len 64 + hex), τ as f64 LE, dt, backend (len 3 + "sim").
@@ -439,9 +545,62 @@ mod tests {
             })
         );
         assert_eq!(decode_header(b"NOTALOG!xxxx"), Err(LogError::BadMagic));
-        let mut v2 = log(1);
-        v2[8] = 2;
-        assert_eq!(decode_header(&v2), Err(LogError::Version { found: 2 }));
+        for version in [0u8, 3] {
+            let mut other = log(1);
+            other[8] = version;
+            let e = decode_header(&other).unwrap_err();
+            assert_eq!(
+                e,
+                LogError::Version {
+                    found: u32::from(version)
+                }
+            );
+            assert!(
+                e.to_string().contains(&format!(
+                    "version {version}: this build reads versions 1 to 2"
+                )),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn task_reports_round_trip_and_version_1_logs_still_read() {
+        let mut rec = record(4, 0.5);
+        rec.task = Some(TaskReport {
+            t_s: 5.0 / 30.0,
+            fallen: true,
+            success_latched: true,
+            success_t_s: Some(0.125),
+            hold_s: 0.0,
+            events: 0b010_0001,
+        });
+        let mut buf = [0u8; MAX_RECORD_BYTES];
+        let n = encode_record(&rec, &mut buf).unwrap();
+        let back: Vec<_> = records(&buf[..n], 0).collect::<Result<_, _>>().unwrap();
+        assert_eq!(back, vec![rec.clone()]);
+        // A version-1 log: the same header bytes with version 1, records without the task
+        // report (postcard writes `None` as one trailing 0 byte: drop it, re-frame the record).
+        let mut v1 = log(0);
+        v1[8] = 1;
+        let (_, start, version) = decode_header_versioned(&v1).unwrap();
+        assert_eq!(version, 1);
+        let mut old = record(7, 1.75);
+        old.task = None;
+        let n = encode_record(&old, &mut buf).unwrap();
+        let body = &buf[4..n - 5];
+        assert_eq!(buf[n - 5], 0, "None is one 0 byte at the end");
+        v1.extend_from_slice(&(body.len() as u32).to_le_bytes());
+        v1.extend_from_slice(body);
+        v1.extend_from_slice(&crc32fast::hash(body).to_le_bytes());
+        let got: Vec<_> = records(&v1, start).collect::<Result<_, _>>().unwrap();
+        assert_eq!(got, vec![old]);
+        // Read as this build's version, the same bytes are corrupt (no trailing field).
+        let strict: Vec<_> = records_of_version(&v1, start, FORMAT_VERSION).collect();
+        assert!(matches!(
+            strict[0],
+            Err(LogError::Corrupt { record: 0, .. })
+        ));
     }
 
     proptest! {
@@ -461,6 +620,7 @@ mod tests {
             prop_assert_eq!(got.obs.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), rec.obs.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
             prop_assert_eq!(got.tick, rec.tick);
             prop_assert_eq!(got.safety, rec.safety);
+            prop_assert_eq!(got.task.map(|t| (t.t_s.to_bits(), t.hold_s.to_bits(), t.events)), rec.task.map(|t| (t.t_s.to_bits(), t.hold_s.to_bits(), t.events)));
         }
     }
 }

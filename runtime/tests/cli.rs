@@ -164,3 +164,129 @@ fn a_reference_csv_is_followed_logged_and_required_for_replay_random_weights() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn text(out: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn tau_comes_from_the_policy_file_a_spec_sets_the_run_and_eval_agrees_with_it_random_weights() {
+    let dir = std::env::temp_dir().join(format!("tracc-runtime-spec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let config = PolicyConfig {
+        layers: 1,
+        head_hidden: vec![128],
+        ..PolicyConfig::paper(Task::BoxJump)
+    };
+    let (with_tau, without) = (dir.join("tau.onnx"), dir.join("none.onnx"));
+    let mut ckpt = Checkpoint::random(config, 5, 0.05);
+    ckpt.tau_star_s = Some(0.5);
+    ckpt.ponr_window_s = Some((2.0, 2.6));
+    onnx::export_to_file(&ckpt, &with_tau).expect("export");
+    ckpt.tau_star_s = None;
+    ckpt.ponr_window_s = None;
+    onnx::export_to_file(&ckpt, &without).expect("export");
+    let reference = dir.join("crouch.ref");
+    motion::synthetic::crouch(2.0, 0.1, 30.0)
+        .expect("crouch")
+        .save(&reference)
+        .expect("save");
+    let log = dir.join("run.log");
+    let run = |policy: &Path, extra: &[&str]| {
+        let mut args: Vec<&std::ffi::OsStr> = vec![
+            "--spec".as_ref(),
+            "box-jump".as_ref(),
+            "--policy".as_ref(),
+            policy.as_os_str(),
+            "--reference".as_ref(),
+            reference.as_os_str(),
+            "--log".as_ref(),
+            log.as_os_str(),
+        ];
+        args.extend(extra.iter().map(std::ffi::OsStr::new));
+        runtime(&args)
+    };
+    // τ = the file's τ*; the spec's episode: τ + completion 2.5 s + the 2 s hold = 5 s.
+    let out = run(&with_tau, &[]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stdout
+            .contains("τ = 0.5 s (the policy's measured point of no return τ* (tracc.tau_star_s))"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("150 records"), "{stdout}");
+    assert!(
+        stdout.contains(
+            "start: at the reference's first frame with the joint noise of evaluation episode 0"
+        ),
+        "{stdout}"
+    );
+    let task_line = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("task: box-jump ("))
+        .expect("the task layer's verdict")
+        .trim()
+        .to_string();
+    // `runtime eval` on the log says the same, from the log alone.
+    let json = dir.join("verdict.json");
+    let out = runtime(&[
+        "eval".as_ref(),
+        log.as_os_str(),
+        "--spec".as_ref(),
+        "box-jump".as_ref(),
+        "--json".as_ref(),
+        json.as_os_str(),
+    ]);
+    let (eval_out, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        eval_out.contains(&task_line),
+        "{eval_out}\nvs the run's {task_line}"
+    );
+    assert!(
+        eval_out.contains("judged from the task layer's reports"),
+        "{eval_out}"
+    );
+    assert!(eval_out.contains("the log covers it"), "{eval_out}");
+    let json = std::fs::read_to_string(&json).expect("json");
+    assert!(
+        json.contains("\"judged_from\": \"task-layer-report\"") && json.contains("\"success\": "),
+        "{json}"
+    );
+    // `--tau` wins over the file; without either the run refuses to start.
+    let out = run(&with_tau, &["--tau", "0.25", "--duration", "0.5"]);
+    assert!(
+        text(&out).0.contains("τ = 0.25 s (from --tau)"),
+        "{}",
+        text(&out).1
+    );
+    let out = run(&without, &["--duration", "0.5"]);
+    let (_, stderr) = text(&out);
+    assert!(
+        !out.status.success() && stderr.contains("pass --tau") && stderr.contains("none.onnx"),
+        "{stderr}"
+    );
+    // A task that is not the spec's.
+    let out = run(&with_tau, &["--task", "football"]);
+    let (_, stderr) = text(&out);
+    assert!(
+        !out.status.success() && stderr.contains("--task football conflicts with --spec"),
+        "{stderr}"
+    );
+    let out = runtime(&[
+        "eval".as_ref(),
+        log.as_os_str(),
+        "--task".as_ref(),
+        "football".as_ref(),
+    ]);
+    let (_, stderr) = text(&out);
+    assert!(
+        !out.status.success() && stderr.contains("not `football`"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

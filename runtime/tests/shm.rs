@@ -1,6 +1,7 @@
 //! The runtime and the sim server as two processes over iceoryx2, with policies exported from
 //! seeded random weights (no trained policy exists yet): the same records as the in-process sim
-//! backend, damping within the watchdog bound when the server is killed, and a clean start
+//! backend (apart from the sim backend's task-layer reports, which the link does not carry),
+//! damping within the watchdog bound when the server is killed, and a clean start
 //! after a killed process left its shared-memory files behind.
 
 use std::path::{Path, PathBuf};
@@ -78,12 +79,6 @@ fn run(
     c
 }
 
-fn body(log: &Path) -> Vec<u8> {
-    let bytes = std::fs::read(log).expect("log");
-    let (_, start) = decode_header(&bytes).expect("header");
-    bytes[start..].to_vec()
-}
-
 fn parsed(log: &Path) -> Vec<TickRecord> {
     let bytes = std::fs::read(log).expect("log");
     let (_, start) = decode_header(&bytes).expect("header");
@@ -114,11 +109,43 @@ fn two_processes_log_the_same_ticks_as_the_in_process_backend_random_weights() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // The sim backend's task layer reports after every tick; shared memory carries no such
+    // report. Everything else (states, observations, actions, commands) is bit-identical:
+    // compare the re-encoded records with the reports taken out.
+    let shm = parsed(&d.join("shm.log"));
+    let sim = parsed(&d.join("sim.log"));
+    assert_eq!(shm.len(), 60);
+    assert!(shm.iter().all(|r| r.task.is_none()));
+    assert!(sim.iter().all(|r| r.task.is_some()));
+    let encoded = |recs: &[TickRecord]| -> Vec<Vec<u8>> {
+        recs.iter()
+            .map(|r| {
+                let mut buf = [0u8; runtime::log::MAX_RECORD_BYTES];
+                let r = TickRecord {
+                    task: None,
+                    ..r.clone()
+                };
+                let n = runtime::log::encode_record(&r, &mut buf).expect("encode");
+                buf[..n].to_vec()
+            })
+            .collect()
+    };
     assert!(
-        body(&d.join("shm.log")) == body(&d.join("sim.log")),
+        encoded(&shm) == encoded(&sim),
         "records differ between shm and sim backends"
     );
-    assert_eq!(parsed(&d.join("shm.log")).len(), 60);
+    // `runtime eval`: the sim log from its task-layer reports, the shm log from its
+    // observations alone (no fall record); both see the same run.
+    let eval = |name: &str| {
+        let bytes = std::fs::read(d.join(name)).expect("log");
+        runtime::app::evaluate_log(&bytes, name, Task::BoxJump, None).expect("eval")
+    };
+    let (v_shm, v_sim) = (eval("shm.log"), eval("sim.log"));
+    assert_eq!(v_sim.judged_from, runtime::app::Judged::TaskLayerReport);
+    assert_eq!(v_shm.judged_from, runtime::app::Judged::Observations);
+    assert_eq!(v_shm.task.fallen, None);
+    assert_eq!(v_shm.task.success, v_sim.task.success);
+    assert_eq!(v_shm.damping, v_sim.damping);
     let _ = srv.kill();
     let _ = srv.wait();
     let _ = std::fs::remove_dir_all(&d);

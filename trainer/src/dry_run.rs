@@ -40,8 +40,8 @@ fn fill(v: &mut [f32], seed: u64) {
     train::standard_normal(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed), v);
 }
 
-/// Run the dry run for `cfg` on `reference`.
-pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<()> {
+/// Run the dry run for `cfg` on `reference`; returns the projected seconds per iteration.
+pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<f64> {
     cfg.ppo.validate().context("ppo")?;
     cfg.tracking
         .validate(reference.duration_s())
@@ -198,5 +198,5 @@ pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<()> {
         gib(network),
         gib(activations)
     );
-    Ok(())
+    Ok(iteration_s)
 }

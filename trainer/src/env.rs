@@ -60,6 +60,41 @@ pub enum ResetMode {
     AdaptiveStateInit,
     /// The first reference frame only.
     FirstFrame,
+    /// From states another policy reached ([`StartState`], set with
+    /// [`TrackingEnv::set_start_pool`]): the completion policy of two-policy chaining starts
+    /// where the tracker is at τ*.
+    StatePool,
+}
+
+/// What an episode is rewarded for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardMode {
+    /// `r = r_track` (the tracker stages).
+    #[default]
+    Tracking,
+    /// The method's unified reward, `r = r_task + λ(τ, t)·r_track` with λ from the shared
+    /// contract ([`ReferenceClock::tracking_weight`]); needs a reward candidate.
+    Unified,
+    /// `r = r_task` with the reference block masked from the episode's first step (τ is
+    /// observed and masked as 0; the reference-relative terminations never apply); the episode
+    /// still lasts until the drawn τ + the post-release time, as a unified episode does. The
+    /// task-reward-only ablation and the completion policy of two-policy chaining.
+    TaskOnly,
+}
+
+/// A saved start: where another policy's episode was at `t_s` (physics state, task state and
+/// the previous action), for [`ResetMode::StatePool`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StartState {
+    /// Episode time of the state, s.
+    pub t_s: f64,
+    /// The world's physics state (`World::physics_state`).
+    pub physics: Vec<f64>,
+    /// The task layer's state (latches, hold timer).
+    pub task: TaskState,
+    /// The previous action.
+    pub prev_action: Vec<f32>,
 }
 
 /// Failure-weighted start sampling, as motion-tracking trainers do (BeyondMimic's adaptive
@@ -296,6 +331,9 @@ pub struct TrackingConfig {
     /// records exactly what it trained under).
     #[serde(default = "default_physics", with = "physics_serde")]
     pub physics: Physics,
+    /// What episodes are rewarded for (older run files: tracking).
+    #[serde(default)]
+    pub reward: RewardMode,
 }
 
 impl Default for TrackingConfig {
@@ -314,6 +352,7 @@ impl Default for TrackingConfig {
             tilt_rule: None,
             reset_noise_rad: 0.02,
             physics: Physics::TRAINING,
+            reward: RewardMode::Tracking,
         }
     }
 }
@@ -624,6 +663,12 @@ impl TrackingEnv {
         }
         cfg.validate(reference.duration_s())
             .map_err(|e| EnvError::Invalid(format!("{}: {e}", reference.source)))?;
+        if cfg.reward != RewardMode::Tracking && reward.is_none() {
+            return Err(EnvError::Invalid(format!(
+                "tracking.reward {:?}: needs a task-reward candidate (a spec)",
+                cfg.reward
+            )));
+        }
         let sim = G1Sim::from_scene(scene, &RobotOptions::with_physics(cfg.physics))?;
         let task = scene.task();
         let layout = Layout::new(task);
@@ -670,6 +715,7 @@ impl TrackingEnv {
             batch,
             sh: Shared {
                 starts: AdaptiveStarts::new(reference.duration_s()),
+                pool: Vec::new(),
                 reference,
                 task_dim: layout.task_dim(),
                 layout,
@@ -893,6 +939,65 @@ impl TrackingEnv {
         Ok(())
     }
 
+    /// Give [`ResetMode::StatePool`] its start states (checked: finite, of this world's physics
+    /// size, with 29 previous actions). Takes effect at the next episode start.
+    pub fn set_start_pool(&mut self, pool: Vec<StartState>) -> Result<()> {
+        let size = self
+            .batch
+            .worlds()
+            .first()
+            .map(World::physics_state)
+            .transpose()?
+            .map_or(0, |p| p.len());
+        for (k, s) in pool.iter().enumerate() {
+            if s.physics.len() != size
+                || s.prev_action.len() != ACTION_DIM
+                || !s.t_s.is_finite()
+                || s.physics.iter().any(|x| !x.is_finite())
+            {
+                return Err(EnvError::Invalid(format!(
+                    "start state {k}: {} physics values (expected {size}), {} previous actions, t {} s",
+                    s.physics.len(),
+                    s.prev_action.len(),
+                    s.t_s
+                )));
+            }
+        }
+        self.sh.pool = pool;
+        Ok(())
+    }
+
+    /// The start states of [`ResetMode::StatePool`].
+    pub fn start_pool(&self) -> &[StartState] {
+        &self.sh.pool
+    }
+
+    /// Environment `i` as a start state (where its episode is now).
+    pub fn snapshot(&self, i: usize) -> Result<StartState> {
+        let (w, s) = self
+            .batch
+            .worlds()
+            .get(i)
+            .zip(self.slots.get(i))
+            .ok_or_else(|| EnvError::Invalid(format!("snapshot: no env {i}")))?;
+        Ok(StartState {
+            t_s: episode_t(s),
+            physics: w.physics_state()?,
+            task: s.tracker.state().clone(),
+            prev_action: s.ep.prev_action.clone(),
+        })
+    }
+
+    /// The robot state of environment `i` now.
+    pub fn robot_state(&self, i: usize) -> Option<RobotState> {
+        self.batch.worlds().get(i).map(World::state)
+    }
+
+    /// Episode time of environment `i`, s.
+    pub fn episode_time_s(&self, i: usize) -> Option<f64> {
+        self.slots.get(i).map(episode_t)
+    }
+
     /// Mutable access to a world (tests inject faults through it).
     pub fn world_mut(&mut self, i: usize) -> Option<&mut World> {
         self.batch.world_mut(i)
@@ -922,6 +1027,7 @@ impl TrackingEnv {
 /// What every world's step reads (shared, read-only).
 struct Shared {
     starts: AdaptiveStarts,
+    pool: Vec<StartState>,
     reference: Reference,
     cfg: TrackingConfig,
     layout: Layout,
@@ -961,9 +1067,12 @@ fn episode_t(slot: &Slot) -> f64 {
 }
 
 /// The release time τ observed and masked by: the episode's, or (never released) the
-/// reference's duration + 1 s.
-fn tau_of(slot: &Slot, reference: &Reference) -> f64 {
-    slot.ep.tau_s.unwrap_or(reference.duration_s() + 1.0)
+/// reference's duration + 1 s; 0 under [`RewardMode::TaskOnly`] (masked throughout).
+fn tau_of(slot: &Slot, sh: &Shared) -> f64 {
+    if sh.cfg.reward == RewardMode::TaskOnly {
+        return 0.0;
+    }
+    slot.ep.tau_s.unwrap_or(sh.reference.duration_s() + 1.0)
 }
 
 /// The episode's end: τ + the post-release time, or the reference's end if never released.
@@ -987,8 +1096,32 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
             min_s
         }),
     };
+    if cfg.reset == ResetMode::StatePool {
+        let k = match sh.pool.len() {
+            0 => {
+                return Err(EnvError::Invalid(
+                    "reset state-pool: no start states were given (set_start_pool)".into(),
+                ));
+            }
+            1 => 0,
+            n => slot.rng.random_range(0..n),
+        };
+        let start = &sh.pool[k];
+        w.restore_physics(&start.physics)?;
+        slot.tracker.restore(start.task.clone(), w)?;
+        slot.ep.start_t_s = start.t_s;
+        slot.ep.steps = 0;
+        for (a, b) in slot.ep.prev_action.iter_mut().zip(&start.prev_action) {
+            *a = *b;
+        }
+        slot.ep.ret = 0.0;
+        slot.ep.term_sums = [0.0; 4];
+        slot.ep.task_ret = 0.0;
+        slot.ep.task_term_sums.iter_mut().for_each(|x| *x = 0.0);
+        return Ok(());
+    }
     let start_t_s = match cfg.reset {
-        ResetMode::FirstFrame => 0.0,
+        ResetMode::FirstFrame | ResetMode::StatePool => 0.0,
         ResetMode::ReferenceStateInit | ResetMode::AdaptiveStateInit => {
             // Frames of the usable prefix (up to τ) from which at least one control step
             // remains before the release.
@@ -1006,9 +1139,7 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
         }
     };
     let mut state = reset_state(reference, start_t_s);
-    for (q, spec) in state.q_rad.iter_mut().zip(&g1_model::JOINTS) {
-        *q = spec.clamp_q(*q + cfg.reset_noise_rad * slot.rng.random_range(-1.0..=1.0));
-    }
+    g1_sim::perturb_joints(&mut slot.rng, &mut state.q_rad, cfg.reset_noise_rad);
     w.reset(&state)?;
     slot.tracker.reset(w)?;
     slot.ep.start_t_s = start_t_s;
@@ -1033,7 +1164,7 @@ fn observe(w: &World, slot: &mut Slot, sh: &Shared, into_final: bool) -> Result<
     let p = s.proprio(prev_action);
     let clock = ReferenceClock {
         t_s: t,
-        tau_s: tau_of(slot, &sh.reference),
+        tau_s: tau_of(slot, sh),
         duration_s: sh.reference.duration_s(),
     };
     let reference_now = reference_targets(&sh.reference.sample(t));
@@ -1083,12 +1214,22 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
         });
     }
     let period = slot.tracker.take_period(&mut slot.task_terms);
+    let clock = ReferenceClock {
+        t_s: t,
+        tau_s: tau_of(slot, sh),
+        duration_s: reference.duration_s(),
+    };
     if !period.reward.is_finite() {
         return Err(EnvError::NonFinite {
             what: "task reward".into(),
             env: i,
         });
     }
+    let reward = match cfg.reward {
+        RewardMode::Tracking => reward,
+        RewardMode::Unified => period.reward + clock.tracking_weight() * reward,
+        RewardMode::TaskOnly => period.reward,
+    };
     slot.errors = errors;
     slot.terms = terms;
     slot.reward = reward as f32;
@@ -1102,7 +1243,7 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
         *sum += v;
     }
     // Reference-relative tests only while the reference is followed (t < τ).
-    let active = t < tau_of(slot, reference);
+    let active = clock.active();
     let root_err = (0..3)
         .map(|k| (s.pelvis_in_world_m[k] - r.pelvis_in_world_m[k]).powi(2))
         .sum::<f64>()
@@ -1244,6 +1385,148 @@ mod tests {
         }
         // τ + 0.3 s = 0.8 s: 24 control steps, past nothing of the 1 s reference.
         assert_eq!(ended_at, Some(24));
+    }
+
+    /// A box-jump env on a 3 s crouch with the bundled spec's first candidate.
+    fn box_jump_env(reward: RewardMode, n: usize) -> TrackingEnv {
+        let spec = task::TaskSpec::bundled(Task::BoxJump).unwrap();
+        let cfg = TrackingConfig {
+            release: ReleaseTime::Fixed { tau_s: 0.6 },
+            after_release_s: 0.2,
+            fall_uprightness: -2.0,
+            reward,
+            ..lenient()
+        };
+        let r = motion::synthetic::crouch(3.0, 0.1, 30.0).unwrap();
+        TrackingEnv::with_scene(
+            &spec.scene(),
+            r,
+            cfg,
+            spec.candidates.first().cloned(),
+            n,
+            1,
+            5,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_unified_reward_is_task_plus_the_fading_tracking_weight_and_task_only_masks_throughout() {
+        let mut unified = box_jump_env(RewardMode::Unified, 1);
+        let mut task_only = box_jump_env(RewardMode::TaskOnly, 1);
+        let mut tracking = box_jump_env(RewardMode::Tracking, 1);
+        for e in [&mut unified, &mut task_only, &mut tracking] {
+            e.reset_all().unwrap();
+        }
+        let r0 = Layout::new(Task::BoxJump).reference_offset();
+        let stand = [0.0f32; ACTION_DIM];
+        let mut obs = Vec::new();
+        let mut seen_fade = false;
+        // (Zero actions under the convention gains tip the G1 over after about 1 s: this test
+        // stays within τ + 0.2 s = 0.8 s.)
+        for k in 1..24 {
+            let (u, o, t) = (
+                unified.step(&stand).unwrap(),
+                task_only.step(&stand).unwrap(),
+                tracking.step(&stand).unwrap(),
+            );
+            if u.truncated[0] || u.terminated[0] {
+                // τ + 0.2 s = 0.8 s: 24 steps, after this loop's 23.
+                panic!(
+                    "ended at step {k}: fallen {:?} terminated {:?}",
+                    u.episodes.iter().map(|e| e.task.fallen).collect::<Vec<_>>(),
+                    (u.terminated, o.terminated, t.terminated)
+                );
+            }
+            let time = k as f64 / 30.0;
+            let lambda = ReferenceClock {
+                t_s: time,
+                tau_s: 0.6,
+                duration_s: 3.0,
+            }
+            .tracking_weight();
+            seen_fade |= lambda > 0.0 && lambda < 0.5;
+            // Same seed, same actions: the three worlds are identical, only rewards differ.
+            assert_eq!(u.terms, t.terms);
+            assert_eq!(u.task_rewards, o.task_rewards);
+            let expect = (f64::from(u.task_rewards[0])
+                + lambda * crate::env::tracking_reward(&u.errors[0], unified.config()).0)
+                as f32;
+            // (The task reward arrives rounded to f32; the env adds it in f64.)
+            assert!(
+                (u.rewards[0] - expect).abs() <= 1e-6 * expect.abs().max(1.0),
+                "step {k}: {} vs {expect}",
+                u.rewards[0]
+            );
+            assert_eq!(o.rewards[0], o.task_rewards[0]);
+            assert_eq!(
+                t.rewards[0].to_bits(),
+                { crate::env::tracking_reward(&t.errors[0], tracking.config()).0 as f32 }.to_bits()
+            );
+            if time >= 0.6 - 1e-9 {
+                assert_eq!(u.rewards[0], u.task_rewards[0], "λ = 0 from τ on");
+            }
+            // Task-only: the reference block is zero from the first step.
+            task_only.observations_into(&mut obs);
+            assert!(obs[r0..].iter().all(|&x| x == 0.0), "step {k}");
+            unified.observations_into(&mut obs);
+            assert_eq!(obs[r0] == 1.0, time < 0.6 - 1e-9, "step {k}");
+        }
+        assert!(
+            seen_fade,
+            "the fade between 0.54 s and 0.6 s was stepped through"
+        );
+        // Without a candidate there is no task reward to train on.
+        let r = motion::synthetic::crouch(3.0, 0.1, 30.0).unwrap();
+        let cfg = TrackingConfig {
+            reward: RewardMode::Unified,
+            ..lenient()
+        };
+        let e = TrackingEnv::new(Task::Flat, r, cfg, 1, 1, 0).unwrap_err();
+        assert!(e.to_string().contains("candidate"), "{e}");
+    }
+
+    #[test]
+    fn state_pool_episodes_start_where_the_snapshots_were_taken() {
+        let mut src = box_jump_env(RewardMode::Tracking, 2);
+        src.reset_all().unwrap();
+        let stand = [0.0f32; 2 * ACTION_DIM];
+        for _ in 0..9 {
+            src.step(&stand).unwrap();
+        }
+        let snap = src.snapshot(1).unwrap();
+        assert!((snap.t_s - 0.3).abs() < 1e-9);
+        let mut dst = box_jump_env(RewardMode::TaskOnly, 1);
+        dst.set_reset_mode(ResetMode::StatePool);
+        // No pool: a clear error.
+        let e = dst.reset_all().unwrap_err();
+        assert!(e.to_string().contains("start states"), "{e}");
+        let mut bad = snap.clone();
+        bad.physics.pop();
+        assert!(dst.set_start_pool(vec![bad]).is_err());
+        dst.set_start_pool(vec![snap.clone()]).unwrap();
+        dst.reset_all().unwrap();
+        assert_eq!(dst.episode_time_s(0), Some(snap.t_s));
+        let (a, b) = (dst.robot_state(0).unwrap(), src.robot_state(1).unwrap());
+        assert_eq!(
+            a.q_rad.map(f64::to_bits),
+            b.q_rad.map(f64::to_bits),
+            "restored exactly"
+        );
+        // And it steps on exactly as the source world does.
+        let one = [0.0f32; ACTION_DIM];
+        dst.step(&one).unwrap();
+        src.step(&stand).unwrap();
+        assert_eq!(
+            dst.robot_state(0)
+                .unwrap()
+                .pelvis_in_world_m
+                .map(f64::to_bits),
+            src.robot_state(1)
+                .unwrap()
+                .pelvis_in_world_m
+                .map(f64::to_bits)
+        );
     }
 
     #[test]

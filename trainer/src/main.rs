@@ -1,7 +1,8 @@
 //! `trainer`: tracc's pipeline binary.
 //!
-//! - `trainer demo`: the main job on its embedded default (for now: retarget the bundled sample
-//!   motion into a task scene, then hold the G1 standing there under PD for 10 s, and report).
+//! - `trainer demo`: the main job on its embedded default: retarget the bundled sample motion
+//!   into a task scene, hold the G1 standing there under PD for 10 s and report, then run the
+//!   whole pipeline on the reference at a fraction of the `small` budget.
 //! - `trainer scene --task T -o scene.xml`: write a task scene's MJCF.
 //! - `trainer bench-sim`: the simulation benchmark (raw `mj_step`, batched worlds, Python peer).
 //! - `trainer retarget INPUT --task T -o REF --report report.json`: human motion → G1 reference
@@ -9,6 +10,9 @@
 //! - `trainer bench-retarget`: retargeting speed on one core, beside `mink` (Python).
 //! - `trainer track`, `trainer finetune-start`, `trainer eval`: the tracker's training stages
 //!   and its evaluation; `trainer bench-train`: training throughput.
+//! - `trainer select-reward`, `unified`, `sweep`, `task-only`, `chain`: reward selection, the
+//!   unified τ-conditioned policy, the release-time sweep (τ*), and the two ablations;
+//!   `trainer pipeline INPUT --spec SPEC --preset P --out DIR` runs the whole method.
 //! - `trainer propose-task INPUT --task-hint TEXT -o SPEC.toml`: a vision-language model looks
 //!   at frames of the failed attempt and proposes the task spec, validated by tracc's loader.
 
@@ -16,7 +20,9 @@ mod bench;
 mod bench_physics;
 mod bench_retarget;
 mod bench_update;
+mod complete;
 mod dry_run;
+mod pipeline;
 mod propose;
 mod retarget;
 mod stages;
@@ -52,6 +58,13 @@ enum Cmd {
         /// Output folder (scene MJCF and a per-control-step CSV trace).
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
+        /// Fraction of the `small` preset's iterations the demo's pipeline trains (about 15
+        /// minutes in all on 2 cores at 0.15).
+        #[arg(long, default_value_t = 0.15)]
+        budget: f64,
+        /// Only the stand: skip the pipeline.
+        #[arg(long)]
+        no_pipeline: bool,
     },
     /// Write the MJCF of a task scene.
     Scene {
@@ -77,6 +90,21 @@ enum Cmd {
     Eval(stages::EvalArgs),
     /// Benchmark training throughput (1 and 2 threads) and where an iteration's time goes.
     BenchTrain(stages::BenchArgs),
+    /// Train each of the spec's reward candidates from the fine-tuned tracker with the same
+    /// budget; keep the one with the highest terminal success.
+    SelectReward(complete::SelectArgs),
+    /// Train the unified τ-conditioned policy from the fine-tuned tracker.
+    Unified(complete::UnifiedArgs),
+    /// Ablation: the task reward only, the reference masked throughout, unified's budget.
+    TaskOnly(complete::UnifiedArgs),
+    /// Sweep fixed release times over the clip; measure τ* and write it into the checkpoint.
+    Sweep(complete::SweepArgs),
+    /// Ablation: two-policy chaining (the tracker until τ*, then a completion policy trained
+    /// from the states it reaches), compared with the unified policy by jerk and success.
+    Chain(complete::ChainArgs),
+    /// The whole method: reference → track → finetune-start → select-reward → unified →
+    /// sweep → export (→ ablations), resumable stage by stage, with a summary.
+    Pipeline(pipeline::PipelineArgs),
     /// Ask a vision-language model (OpenAI-compatible chat completions) for the task spec of a
     /// failed attempt: outcome, 3 reward candidates, the PoNR window; validated, then written.
     ProposeTask(propose::Args),
@@ -99,7 +127,19 @@ enum Cmd {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Cmd::Demo { task, seconds, out } => demo(task, seconds, &out),
+        Cmd::Demo {
+            task,
+            seconds,
+            out,
+            budget,
+            no_pipeline,
+        } => {
+            demo(task, seconds, &out)?;
+            if no_pipeline {
+                return Ok(());
+            }
+            demo_pipeline(task, budget, &out)
+        }
         Cmd::Scene { task, output } => {
             let xml = Scene::default_for(task).to_mjcf(&RobotOptions::default());
             // Check it compiles before writing it out.
@@ -115,6 +155,12 @@ fn main() -> Result<()> {
         Cmd::FinetuneStart(args) => stages::finetune(&args),
         Cmd::Eval(args) => stages::eval(&args),
         Cmd::BenchTrain(args) => stages::bench(&args),
+        Cmd::SelectReward(args) => complete::select_reward(&args).map(|_| ()),
+        Cmd::Unified(args) => complete::unified(&args, trainer::train::Stage::Unified),
+        Cmd::TaskOnly(args) => complete::unified(&args, trainer::train::Stage::TaskOnly),
+        Cmd::Sweep(args) => complete::sweep(&args).map(|_| ()),
+        Cmd::Chain(args) => complete::chain(&args).map(|_| ()),
+        Cmd::Pipeline(args) => pipeline::run(&args).map(|_| ()),
         Cmd::ProposeTask(args) => propose::run(&args).map(|_| ()),
         Cmd::Init {
             task,
@@ -142,6 +188,39 @@ fn main() -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// The demo's last step: the whole method on the retargeted reference at a fraction of the
+/// `small` budget (`out/pipeline`), ending in the exported `unified.onnx` with τ* in it, which
+/// `cargo xtask demo` then drives in the runtime's simulated loop and replays.
+fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
+    let reference = out.join("reference.ref");
+    if task::TaskSpec::bundled(task).is_none() {
+        println!("tracc demo: the {task} scene has no task spec; the pipeline is skipped");
+        return Ok(());
+    }
+    if !reference.is_file() {
+        println!("tracc demo: no retargeted reference; the pipeline is skipped");
+        return Ok(());
+    }
+    println!(
+        "\ntracc demo: the pipeline on {} ({budget} of the small budget)",
+        reference.display()
+    );
+    pipeline::run(&pipeline::PipelineArgs {
+        input: reference.display().to_string(),
+        spec: task.name().into(),
+        preset: trainer::train::Preset::Small,
+        out: out.join("pipeline"),
+        budget,
+        envs: None,
+        threads: None,
+        episodes: 8,
+        sweep_points: 12,
+        no_ablations: true,
+        dry_run: false,
+    })
+    .map(|_| ())
 }
 
 /// The demo's first step: retarget the bundled sample motion (the real GVHMR clip when

@@ -141,7 +141,7 @@ pub struct EvalArgs {
     pub device: Option<train::ComputeDevice>,
 }
 
-fn resolve_reference(spec: &str, out: &Path) -> Result<PathBuf> {
+pub(crate) fn resolve_reference(spec: &str, out: &Path) -> Result<PathBuf> {
     if spec == "crouch" {
         std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
         let p = out.join("crouch.ref");
@@ -155,7 +155,7 @@ fn resolve_reference(spec: &str, out: &Path) -> Result<PathBuf> {
     Ok(std::fs::canonicalize(&p).unwrap_or(p))
 }
 
-fn bar(total: usize) -> indicatif::ProgressBar {
+pub(crate) fn bar(total: usize) -> indicatif::ProgressBar {
     let b = indicatif::ProgressBar::new(total as u64);
     b.set_style(
         indicatif::ProgressStyle::with_template(
@@ -166,7 +166,7 @@ fn bar(total: usize) -> indicatif::ProgressBar {
     b
 }
 
-fn run(run_dir: &Path, cfg: TrainConfig, init: Option<Policy>) -> Result<()> {
+pub(crate) fn run(run_dir: &Path, cfg: TrainConfig, init: Option<Policy>) -> Result<()> {
     let run = RunDir {
         path: run_dir.to_path_buf(),
     };
@@ -295,7 +295,7 @@ pub fn track(a: &TrackArgs) -> Result<()> {
         cfg.seed = 0;
     }
     if a.dry_run {
-        return crate::dry_run::run(&cfg, &reference_m);
+        return crate::dry_run::run(&cfg, &reference_m).map(|_| ());
     }
     let init = match &a.init_from {
         None => None,
@@ -326,7 +326,7 @@ fn read_config_file(p: &Path) -> Result<TrainConfig> {
     serde_json::from_str(&text).with_context(|| format!("{}: not a run config", p.display()))
 }
 
-fn read_config(run: &Path) -> Result<TrainConfig> {
+pub(crate) fn read_config(run: &Path) -> Result<TrainConfig> {
     read_config_file(&run.join("config.json"))
 }
 
@@ -425,6 +425,9 @@ pub struct EvalReport {
     pub horizon_s: f64,
     /// Episodes that ran the whole horizon without a termination (fall, tracking loss).
     pub survival_rate: f64,
+    /// Episodes still running at τ (not terminated before the release; all of them without
+    /// a release).
+    pub reached_tau_rate: f64,
     /// Episodes that succeeded by the task's Table IV criterion (held, and never fallen).
     pub success_rate: f64,
     /// Fraction of episodes in which each of the task's events latched.
@@ -463,6 +466,44 @@ pub fn evaluate(
     label: &str,
     tau_s: Option<f64>,
 ) -> Result<EvalReport> {
+    Ok(evaluate_with(
+        &EvalRun {
+            policy,
+            after: None,
+            record_q: false,
+        },
+        cfg,
+        episodes,
+        label,
+        tau_s,
+    )?
+    .0)
+}
+
+/// What an evaluation runs: one policy, or two chained (`after`: the policy that acts from
+/// episode time `switch_s` on), optionally recording every episode's joint positions.
+pub struct EvalRun<'a> {
+    /// The policy (before the switch, if chained).
+    pub policy: &'a EvalPolicy,
+    /// The policy after the switch and the switch time, s.
+    pub after: Option<(&'a EvalPolicy, f64)>,
+    /// Record joint positions per control step (for jerk).
+    pub record_q: bool,
+}
+
+/// Joint positions per control step of one episode (after each step, while it ran), rad.
+pub type QTrace = Vec<[f64; g1_model::NUM_JOINTS]>;
+
+/// As [`evaluate`], for an [`EvalRun`]; also returns each episode's joint trajectory when
+/// recorded (in episode order).
+pub fn evaluate_with(
+    run: &EvalRun<'_>,
+    cfg: &TrainConfig,
+    episodes: usize,
+    label: &str,
+    tau_s: Option<f64>,
+) -> Result<(EvalReport, Vec<QTrace>)> {
+    let policy = run.policy;
     let reference = train::load_reference(cfg)?;
     let duration = reference.duration_s();
     let after = cfg.spec.as_ref().map_or(
@@ -488,7 +529,7 @@ pub fn evaluate(
         candidate.clone(),
         n,
         cfg.threads.max(1),
-        12_345,
+        g1_sim::EVAL_SEED,
     )?;
     let k_terms = env.task_term_names().len();
     let d = env.obs_dim();
@@ -504,14 +545,31 @@ pub fn evaluate(
     let mut done = 0;
     let mut rounds = 0;
     let mut results: Vec<trainer::env::Episode> = Vec::new();
+    let mut q_traces: Vec<QTrace> = Vec::new();
     while done < episodes && rounds < episodes.div_ceil(n) + 1 {
         rounds += 1;
         finished.iter_mut().for_each(|f| *f = None);
         env.reset_all()?;
+        let mut traces: Vec<QTrace> = vec![Vec::new(); n];
         for step in 0..max_steps {
             env.observations_into(&mut obs);
-            let a = policy.act(&obs, n, d)?;
+            let now = step as f64 * g1_model::CONTROL_DT_S;
+            let acting = match run.after {
+                Some((after, switch_s)) if now + 1e-9 >= switch_s => after,
+                _ => policy,
+            };
+            let a = acting.act(&obs, n, d)?;
             let out = env.step(&a)?;
+            if run.record_q {
+                for (i, trace) in traces.iter_mut().enumerate() {
+                    if finished[i].is_none()
+                        && !(out.terminated[i] || out.truncated[i])
+                        && let Some(s) = env.robot_state(i)
+                    {
+                        trace.push(s.q_rad);
+                    }
+                }
+            }
             let t = (step + 1) as f64 * g1_model::CONTROL_DT_S;
             let before_tau = tau_s.is_none_or(|tau| t <= tau + 1e-9);
             for (i, f) in finished.iter().enumerate() {
@@ -547,9 +605,14 @@ pub fn evaluate(
                 break;
             }
         }
-        for e in finished.iter().flatten() {
-            if done < episodes {
+        for (e, trace) in finished.iter().zip(traces) {
+            if let Some(e) = e
+                && done < episodes
+            {
                 results.push(e.clone());
+                if run.record_q {
+                    q_traces.push(trace);
+                }
                 done += 1;
             }
         }
@@ -569,13 +632,16 @@ pub fn evaluate(
         .filter(|e| e.task() == task)
         .map(|e| (e.name().to_string(), rate(&|ep| ep.task.latched(e))))
         .collect();
-    Ok(EvalReport {
+    let report = EvalReport {
         checkpoint: label.into(),
         task: task.name().into(),
         episodes: results.len(),
         tau_s,
         horizon_s: horizon,
         survival_rate: rate(&|e| !e.terminated),
+        reached_tau_rate: rate(&|e| {
+            !e.terminated || tau_s.is_none_or(|tau| e.end_t_s + 1e-9 >= tau)
+        }),
         success_rate: rate(&|e| e.succeeded),
         events,
         candidate: candidate.as_ref().map(|c| c.name.clone()),
@@ -598,7 +664,8 @@ pub fn evaluate(
         first_time_lost_s: lost.iter().copied().reduce(f64::min),
         reference_duration_s: duration,
         physics: tracking.physics.settings(),
-    })
+    };
+    Ok((report, q_traces))
 }
 
 /// Print an evaluation report.

@@ -92,6 +92,47 @@ pub enum Stage {
     Track,
     /// Fine-tuning from the first frame only.
     FinetuneStart,
+    /// One reward candidate trained from the fine-tuned tracker under the unified reward
+    /// (`select-reward` runs one per candidate, each with this stage's budget).
+    SelectReward,
+    /// The unified τ-conditioned policy: `r = r_task + λ(τ, t)·r_track`, τ per episode from
+    /// the PoNR window, episodes from the first frame.
+    Unified,
+    /// Ablation: the task reward only, the reference masked throughout (unified's budget).
+    TaskOnly,
+    /// Two-policy chaining's completion policy: the task reward only, from the states the
+    /// tracker reaches at τ* (unified's budget).
+    Completion,
+}
+
+impl Stage {
+    /// The stage's budget at a preset: the method's iterations at `paper` (tracker 1,500,
+    /// fine-tuning 800, reward selection 300 per candidate, unified 1,500 — and the ablations
+    /// the unified stage's); `small` keeps the tracker's 700 / 250 and scales the rest by
+    /// 700 / 1,500 (reward selection 140, unified 700); `tiny` runs 3.
+    pub fn iterations(self, preset: Preset) -> usize {
+        match (preset, self) {
+            (Preset::Tiny, _) => 3,
+            (Preset::Small, Stage::Track) => 700,
+            (Preset::Small, Stage::FinetuneStart) => 250,
+            (Preset::Small, Stage::SelectReward) => 140,
+            (Preset::Small, _) => 700,
+            (Preset::Paper, Stage::Track) => 1500,
+            (Preset::Paper, Stage::FinetuneStart) => 800,
+            (Preset::Paper, Stage::SelectReward) => 300,
+            (Preset::Paper, _) => 1500,
+        }
+    }
+
+    /// What the stage's episodes are rewarded for.
+    pub fn reward(self) -> crate::env::RewardMode {
+        use crate::env::RewardMode;
+        match self {
+            Stage::Track | Stage::FinetuneStart => RewardMode::Tracking,
+            Stage::SelectReward | Stage::Unified => RewardMode::Unified,
+            Stage::TaskOnly | Stage::Completion => RewardMode::TaskOnly,
+        }
+    }
 }
 
 /// Budget presets.
@@ -195,7 +236,7 @@ impl TrainConfig {
         let (n_envs, iterations, policy, ppo, rollout_steps) = match preset {
             Preset::Tiny => (
                 4,
-                3,
+                stage.iterations(preset),
                 tiny_policy(task),
                 PpoConfig {
                     epochs: 2,
@@ -207,10 +248,7 @@ impl TrainConfig {
             ),
             Preset::Small => (
                 64,
-                match stage {
-                    Stage::Track => 700,
-                    Stage::FinetuneStart => 250,
-                },
+                stage.iterations(preset),
                 small_policy(task),
                 // 64 worlds give noisier gradients than the method's 4,096: a larger step
                 // (KL ≈ 0.03 per iteration) and no entropy bonus learn faster at this scale.
@@ -223,10 +261,7 @@ impl TrainConfig {
             ),
             Preset::Paper => (
                 4096,
-                match stage {
-                    Stage::Track => 1500,
-                    Stage::FinetuneStart => 800,
-                },
+                stage.iterations(preset),
                 PolicyConfig::paper(task),
                 PpoConfig::default(),
                 32,
@@ -250,8 +285,10 @@ impl TrainConfig {
             tracking: TrackingConfig {
                 reset: match stage {
                     Stage::Track => ResetMode::ReferenceStateInit,
-                    Stage::FinetuneStart => ResetMode::FirstFrame,
+                    Stage::Completion => ResetMode::StatePool,
+                    _ => ResetMode::FirstFrame,
                 },
+                reward: stage.reward(),
                 ..TrackingConfig::default()
             },
             from_run: None,
@@ -645,6 +682,9 @@ struct Progress {
     /// The adaptive start sampler's failure weights (empty in older files).
     #[serde(default)]
     start_failures: Vec<f64>,
+    /// The start states of a state-pool stage (empty otherwise).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    start_pool: Vec<crate::env::StartState>,
 }
 
 /// A training stage in memory.
@@ -696,6 +736,16 @@ impl Trainer {
     /// A new stage: the environment at its first episodes, the policy either fresh (seeded) or
     /// `init` (the previous stage's).
     pub fn new(cfg: TrainConfig, reference: Reference, init: Option<Policy>) -> Result<Trainer> {
+        Trainer::with_start_pool(cfg, reference, init, Vec::new())
+    }
+
+    /// As [`Trainer::new`], with the start states of a [`ResetMode::StatePool`] stage.
+    pub fn with_start_pool(
+        cfg: TrainConfig,
+        reference: Reference,
+        init: Option<Policy>,
+        pool: Vec<crate::env::StartState>,
+    ) -> Result<Trainer> {
         if cfg.n_envs == 0 || cfg.rollout_steps == 0 || cfg.ppo.minibatches == 0 {
             return Err(TrainError::Invalid(
                 "config: n_envs, rollout_steps and ppo.minibatches must be positive".into(),
@@ -739,6 +789,12 @@ impl Trainer {
             iteration: 0,
             source,
         })?;
+        if !pool.is_empty() {
+            env.set_start_pool(pool).map_err(|source| TrainError::Env {
+                iteration: 0,
+                source,
+            })?;
+        }
         env.reset_all().map_err(|source| TrainError::Env {
             iteration: 0,
             source,
@@ -752,6 +808,7 @@ impl Trainer {
             episodes: Vec::new(),
             metrics: Vec::new(),
             start_failures: Vec::new(),
+            start_pool: Vec::new(),
         };
         Ok(Trainer {
             cfg,
@@ -950,8 +1007,9 @@ impl Trainer {
             iteration: it,
             env_steps: self.progress.env_steps,
             mean_reward: raw_reward_sum / total as f64,
-            episode_return: episodes.iter().map(|e| e.ret).sum::<f64>() / ne,
-            episode_length: episodes.iter().map(|e| e.steps as f64).sum::<f64>() / ne,
+            // (`+ 0.0`: an empty float sum is −0.0.)
+            episode_return: episodes.iter().map(|e| e.ret).sum::<f64>() / ne + 0.0,
+            episode_length: episodes.iter().map(|e| e.steps as f64).sum::<f64>() / ne + 0.0,
             fall_rate: episodes.iter().filter(|e| e.terminated).count() as f64 / ne,
             terms: term_sum.map(|s| s / total as f64),
             task_reward: task_reward_sum / total as f64,
@@ -1018,6 +1076,7 @@ impl Trainer {
         let progress = Progress {
             episodes,
             start_failures: self.env.start_failures().to_vec(),
+            start_pool: self.env.start_pool().to_vec(),
             ..self.progress.clone()
         };
         let mut meta = std::collections::HashMap::new();
@@ -1069,7 +1128,8 @@ impl Trainer {
             tensor("policy")?.data(),
             &format!("{name}: policy"),
         )?)?;
-        let mut t = Trainer::new(cfg, reference, Some(policy))?;
+        let mut t =
+            Trainer::with_start_pool(cfg, reference, Some(policy), progress.start_pool.clone())?;
         let f32s = |b: &[u8]| -> Vec<f32> {
             b.chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
@@ -1119,6 +1179,7 @@ impl Trainer {
             })?;
         t.progress = Progress {
             episodes: Vec::new(),
+            start_pool: Vec::new(),
             ..progress
         };
         Ok(t)
@@ -1297,6 +1358,18 @@ pub fn run_stage(
     run: &RunDir,
     cfg: TrainConfig,
     init: Option<Policy>,
+    on_iteration: impl FnMut(&Metrics, &TrainConfig),
+) -> Result<Trainer> {
+    run_stage_from(run, cfg, init, Vec::new(), on_iteration)
+}
+
+/// As [`run_stage`], with the start states of a [`ResetMode::StatePool`] stage (used when the
+/// stage starts; a resumed stage has them in its resume file).
+pub fn run_stage_from(
+    run: &RunDir,
+    cfg: TrainConfig,
+    init: Option<Policy>,
+    pool: Vec<crate::env::StartState>,
     mut on_iteration: impl FnMut(&Metrics, &TrainConfig),
 ) -> Result<Trainer> {
     std::fs::create_dir_all(&run.path).map_err(|e| file_err(&run.path, e))?;
@@ -1320,7 +1393,7 @@ pub fn run_stage(
         let json =
             serde_json::to_string_pretty(&cfg).map_err(|e| TrainError::Invalid(e.to_string()))?;
         write_atomic(&run.config(), json.as_bytes())?;
-        Trainer::new(cfg, reference, init)?
+        Trainer::with_start_pool(cfg, reference, init, pool)?
     };
     while trainer.iteration() < trainer.cfg.iterations {
         trainer.iterate()?;
@@ -1409,6 +1482,126 @@ mod tests {
         assert_eq!(csv.lines().count(), 4, "{csv}");
         assert!(run.curves().is_file());
         let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
+    }
+
+    #[test]
+    fn the_unified_stage_resumes_exactly_after_a_kill_and_logs_every_task_term() {
+        let dir = std::env::temp_dir().join(format!("tracc-train-{}-unified", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let reference = dir.join("crouch.ref");
+        motion::synthetic::crouch(3.0, 0.1, 30.0)
+            .unwrap()
+            .save(&reference)
+            .unwrap();
+        let spec = task::TaskSpec::bundled(Task::BoxJump).unwrap();
+        let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Unified, Task::BoxJump, &reference)
+            .with_spec(spec.clone());
+        cfg.tracking.after_release_s = 0.4;
+        cfg.threads = 2;
+        cfg.torch_threads = 1;
+        cfg.rollout_steps = 16;
+        assert_eq!(cfg.tracking.reward, crate::env::RewardMode::Unified);
+        assert_eq!(cfg.tracking.reset, ResetMode::FirstFrame);
+        let run = RunDir {
+            path: dir.join("run"),
+        };
+        let reference_m = load_reference(&cfg).unwrap();
+        let mut a = Trainer::new(cfg.clone(), reference_m, None).unwrap();
+        for _ in 0..3 {
+            a.iterate().unwrap();
+        }
+        // Task reward flows into the optimised reward: it differs from the tracking terms'.
+        assert!(a.metrics().iter().all(|m| m.task_reward.is_finite()));
+        let mut two = cfg.clone();
+        two.iterations = 2;
+        run_stage(&run, two, None, |_, _| {}).unwrap();
+        let resumed = run_stage(&run, cfg, None, |_, _| {}).unwrap();
+        assert_eq!(
+            parameter_bits(&resumed.policy).unwrap(),
+            parameter_bits(&a.policy).unwrap(),
+            "the resumed unified stage differs from the uninterrupted one"
+        );
+        assert_eq!(
+            resumed.metrics()[2].mean_reward.to_bits(),
+            a.metrics()[2].mean_reward.to_bits()
+        );
+        let csv = std::fs::read_to_string(run.metrics()).unwrap();
+        let header = csv.lines().next().unwrap();
+        for t in &spec.candidates[0].terms {
+            assert!(header.contains(&format!("task.{}", t.name)), "{header}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_state_pool_stage_saves_its_pool_and_resumes_exactly() {
+        let dir = std::env::temp_dir().join(format!("tracc-train-{}-pool", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let reference = dir.join("crouch.ref");
+        motion::synthetic::crouch(3.0, 0.1, 30.0)
+            .unwrap()
+            .save(&reference)
+            .unwrap();
+        let spec = task::TaskSpec::bundled(Task::BoxJump).unwrap();
+        let mut cfg =
+            TrainConfig::preset(Preset::Tiny, Stage::Completion, Task::BoxJump, &reference)
+                .with_spec(spec);
+        cfg.tracking.release = crate::env::ReleaseTime::Fixed { tau_s: 0.5 };
+        cfg.tracking.after_release_s = 0.3;
+        cfg.tracking.reset = ResetMode::StatePool;
+        cfg.tracking.reward = crate::env::RewardMode::TaskOnly;
+        cfg.threads = 1;
+        cfg.torch_threads = 1;
+        // The pool: two worlds of a tracking env at 2 s.
+        let mut src = crate::env::TrackingEnv::with_scene(
+            &cfg.scene().unwrap(),
+            load_reference(&cfg).unwrap(),
+            crate::env::TrackingConfig {
+                reset: ResetMode::FirstFrame,
+                reward: crate::env::RewardMode::Tracking,
+                fall_uprightness: -2.0,
+                max_root_error_m: 10.0,
+                max_end_effector_error_m: 10.0,
+                fall_height_m: 10.0,
+                ..cfg.tracking
+            },
+            None,
+            2,
+            1,
+            9,
+        )
+        .unwrap();
+        src.reset_all().unwrap();
+        for _ in 0..15 {
+            src.step(&[0.0; 2 * ACTION_DIM]).unwrap();
+        }
+        let pool = vec![src.snapshot(0).unwrap(), src.snapshot(1).unwrap()];
+        assert!((pool[0].t_s - 0.5).abs() < 1e-9, "{}", pool[0].t_s);
+        let run = RunDir {
+            path: dir.join("run"),
+        };
+        let mut a = Trainer::with_start_pool(
+            cfg.clone(),
+            load_reference(&cfg).unwrap(),
+            None,
+            pool.clone(),
+        )
+        .unwrap();
+        for _ in 0..3 {
+            a.iterate().unwrap();
+        }
+        let mut two = cfg.clone();
+        two.iterations = 2;
+        run_stage_from(&run, two, None, pool, |_, _| {}).unwrap();
+        // Resumed without the pool: it comes from the resume file.
+        let resumed = run_stage(&run, cfg, None, |_, _| {}).unwrap();
+        assert_eq!(
+            parameter_bits(&resumed.policy).unwrap(),
+            parameter_bits(&a.policy).unwrap()
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

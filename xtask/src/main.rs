@@ -279,6 +279,47 @@ const PEER_REQUIREMENTS: &[&str] = &[
     "torch==2.13.0",
 ];
 
+/// The demo's end: drive the pipeline's exported unified policy in the runtime's simulated
+/// loop (τ* from the file, the task spec's scene, the episode the trainer's evaluation
+/// starts first), judge the run from its log, and replay the log bit for bit.
+fn demo_runtime(root: &Path, task: &str) -> Result<()> {
+    let out = root.join("out/demo");
+    let (policy, reference) = (out.join("pipeline/unified.onnx"), out.join("reference.ref"));
+    if !policy.is_file() || !reference.is_file() {
+        println!(
+            "xtask demo: no exported policy (the pipeline did not run); the runtime step is skipped"
+        );
+        return Ok(());
+    }
+    let log = out.join("unified.log");
+    let (p, r, l) = (
+        policy.to_string_lossy().into_owned(),
+        reference.to_string_lossy().into_owned(),
+        log.to_string_lossy().into_owned(),
+    );
+    let runtime = ["run", "--release", "--package", "runtime", "--"];
+    let mut run = runtime.to_vec();
+    run.extend([
+        "--backend",
+        "sim",
+        "--spec",
+        task,
+        "--policy",
+        &p,
+        "--reference",
+        &r,
+        "--log",
+        &l,
+    ]);
+    cargo(root, &run, &[])?;
+    let mut eval = runtime.to_vec();
+    eval.extend(["eval", &l, "--spec", task]);
+    cargo(root, &eval, &[])?;
+    let mut replay = runtime.to_vec();
+    replay.extend(["replay", &l, "--policy", &p, "--reference", &r]);
+    cargo(root, &replay, &[])
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let root = repo_root()?;
@@ -299,7 +340,14 @@ fn main() -> Result<()> {
                 &root,
                 &["run", "--release", "--package", "trainer", "--", "demo"],
                 rest,
-            )
+            )?;
+            // The runtime step follows the demo's `--task` (default box-jump).
+            let task = rest
+                .iter()
+                .position(|a| a == "--task")
+                .and_then(|i| rest.get(i + 1))
+                .map_or("box-jump", String::as_str);
+            demo_runtime(&root, task)
         }
         "test" => {
             setup(&root, false)?;

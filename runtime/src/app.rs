@@ -1,0 +1,1339 @@
+//! What the `runtime` command does, as a library (feature `cli`), so that tests drive exactly
+//! the code paths of the binary in process:
+//!
+//! - [`resolve_tau`]: a run's release time τ — `--tau` if given, else the policy file's
+//!   measured point of no return (`tracc.tau_star_s`), else the middle of its PoNR window
+//!   (`tracc.ponr_window_s`), else an error naming the missing choice;
+//! - [`start_state`]: where a simulated run with a reference starts — the reference's first
+//!   frame (pose and velocities, the state `trainer::env::reset_state(reference, 0.0)` computes)
+//!   plus the trainer's seeded joint noise of evaluation episode `I`
+//!   (`g1_sim::perturb_joints(&mut g1_sim::world_rng(g1_sim::EVAL_SEED, I), …)`), so that
+//!   `runtime --episode I` starts exactly where episode `I` of `trainer eval` starts;
+//! - [`SimRobot`]: the simulated robot of the sim backend and of `runtime sim-server` — the
+//!   runtime's physics, the task layer at physics rate, sensors current at every read;
+//! - [`run`]: the 30 Hz loop against the in-process world (lockstep, deterministic) or shared
+//!   memory, logging every tick; the sim backend's task layer reports after every tick;
+//! - [`replay`]: re-run the controller on a log's states and verify every command bit for bit;
+//! - [`evaluate_log`]: a run's verdict — Table IV success, survival, when the hold was met —
+//!   from its log alone (the rule is documented there).
+
+use std::fmt;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use g1_model::CONTROL_DT_S;
+use g1_model::contract::{Layout, ReferenceTargets, TiltRule};
+use g1_model::mjcf::{RobotOptions, Scene, Task};
+use g1_sim::{G1Sim, RobotState};
+use hal::shm::ShmHal;
+use hal::sim::SimHal;
+use hal::{Hal, HalError, LowCommand, LowState};
+use policy_export::{OnnxPolicy, PolicyMetadata, SessionOptions};
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use task::{Event, TaskSpec, TaskState, TaskTracker};
+
+use crate::controller::{Controller, ControllerConfig};
+use crate::log::{
+    DampingReason, EVENT_NAMES, LogMeta, LogWriter, Safety, TaskReport, TickRecord,
+    decode_header_versioned, records_of_version,
+};
+
+/// The reference-motion crate of this module's signatures ([`reference_state`],
+/// [`start_state`], …), for callers without their own dependency on it.
+pub use motion;
+
+/// The trainer's reset noise, rad (`trainer::env::TrackingConfig::default().reset_noise_rad`).
+pub const DEFAULT_RESET_NOISE_RAD: f64 = 0.02;
+/// Run length without `--duration` or a spec, s.
+pub const DEFAULT_DURATION_S: f64 = 5.0;
+
+/// SHA-256 of a file, hex.
+pub fn sha256_hex(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("read {}", path.display()))?;
+    Ok(Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
+/// Where a run's release time τ came from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TauSource {
+    /// `--tau`.
+    Flag,
+    /// The policy file's measured point of no return τ* (`tracc.tau_star_s`).
+    TauStar,
+    /// The middle of the policy file's PoNR window (`tracc.ponr_window_s`).
+    WindowMiddle {
+        /// τmin, s.
+        min_s: f64,
+        /// τmax, s.
+        max_s: f64,
+    },
+}
+
+impl fmt::Display for TauSource {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TauSource::Flag => write!(f, "from --tau"),
+            TauSource::TauStar => write!(
+                f,
+                "the policy's measured point of no return τ* (tracc.tau_star_s)"
+            ),
+            TauSource::WindowMiddle { min_s, max_s } => write!(
+                f,
+                "the middle of the policy's PoNR window [{min_s}, {max_s}] s (tracc.ponr_window_s)"
+            ),
+        }
+    }
+}
+
+/// The release time τ of a run: `flag` (`--tau`) if given, else the policy file's measured τ*,
+/// else the middle of its PoNR window; an error naming the missing choice when the file has
+/// neither. `policy_name` names the file in errors. τ must be finite and ≥ 0 (0: the reference
+/// block is masked from the first tick).
+pub fn resolve_tau(
+    flag: Option<f64>,
+    meta: &PolicyMetadata,
+    policy_name: &str,
+) -> Result<(f64, TauSource)> {
+    let (tau_s, source) = match (flag, meta.tau_star_s, meta.ponr_window_s) {
+        (Some(t), _, _) => (t, TauSource::Flag),
+        (None, Some(t), _) => (t, TauSource::TauStar),
+        (None, None, Some((min_s, max_s))) => (
+            0.5 * (min_s + max_s),
+            TauSource::WindowMiddle { min_s, max_s },
+        ),
+        (None, None, None) => bail!(
+            "no release time τ: pass --tau SECONDS, or use a policy exported with a measured \
+             point of no return (tracc.tau_star_s) or a PoNR window (tracc.ponr_window_s); \
+             {policy_name} has neither"
+        ),
+    };
+    if !(tau_s.is_finite() && tau_s >= 0.0) {
+        bail!("τ = {tau_s} s ({source}) is not a time ≥ 0");
+    }
+    Ok((tau_s, source))
+}
+
+/// The robot state of a reference frame at time `t_s`: pose, joint velocities and the pelvis
+/// velocity by central difference (the state `trainer::env::reset_state` computes, here
+/// without the trainer's dependencies).
+pub fn reference_state(reference: &motion::Reference, t_s: f64) -> RobotState {
+    let f = reference.sample(t_s);
+    let (lin, ang) = reference.root_velocity(t_s);
+    RobotState {
+        pelvis_in_world_m: f.pelvis_in_world_m,
+        pelvis_quat_wxyz: f.pelvis_quat_wxyz,
+        pelvis_lin_vel_in_world_m_s: lin,
+        pelvis_ang_vel_in_body_rad_s: ang,
+        q_rad: f.q_rad,
+        dq_rad_s: f.dq_rad_s,
+    }
+}
+
+/// Where episode `episode` of `trainer eval` starts: the reference's first frame with the
+/// trainer's joint noise of half-width `reset_noise_rad`, drawn from world `episode`'s stream
+/// under [`g1_sim::EVAL_SEED`] (evaluation episodes release at a fixed τ or never, so the
+/// noise is the first draw of the world's stream).
+pub fn start_state(
+    reference: &motion::Reference,
+    episode: usize,
+    reset_noise_rad: f64,
+) -> RobotState {
+    let mut s = reference_state(reference, 0.0);
+    g1_sim::perturb_joints(
+        &mut g1_sim::world_rng(g1_sim::EVAL_SEED, episode),
+        &mut s.q_rad,
+        reset_noise_rad,
+    );
+    s
+}
+
+/// How the reference motion is sampled at controller time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReferenceSampling {
+    /// The frame at or before the time (log format 1).
+    FrameAtOrBefore,
+    /// Interpolated between frames, as the trainer samples it (`motion::Reference::sample`;
+    /// log format 2 on).
+    Interpolated,
+}
+
+impl ReferenceSampling {
+    /// The sampling a log of format `version` was recorded with.
+    pub fn of_log_version(version: u32) -> ReferenceSampling {
+        if version <= 1 {
+            ReferenceSampling::FrameAtOrBefore
+        } else {
+            ReferenceSampling::Interpolated
+        }
+    }
+}
+
+/// The reference targets at controller time `t_s` (after the end: the last frame).
+pub fn reference_targets(
+    r: &motion::Reference,
+    t_s: f64,
+    sampling: ReferenceSampling,
+) -> ReferenceTargets {
+    match sampling {
+        ReferenceSampling::FrameAtOrBefore => {
+            let k = ((t_s * r.fps + 1e-9).floor() as usize).min(r.frames.len() - 1);
+            let b = &r.frames[k].bodies_in_world_m;
+            ReferenceTargets {
+                root_in_world_m: b[0],
+                root_quat_wxyz: r.frames[k].pelvis_quat_wxyz,
+                hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
+            }
+        }
+        ReferenceSampling::Interpolated => {
+            // As the trainer's `reference_targets(&reference.sample(t))`. TRACKED_BODIES:
+            // pelvis, torso, left palm, right palm, left foot, right foot.
+            let f = r.sample(t_s);
+            let b = &f.bodies_in_world_m;
+            ReferenceTargets {
+                root_in_world_m: f.pelvis_in_world_m,
+                root_quat_wxyz: f.pelvis_quat_wxyz,
+                hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
+            }
+        }
+    }
+}
+
+/// The controller settings of a run: the task, τ, the reference's duration (for the phase)
+/// and the policy file's tilt rule.
+pub fn controller_config(
+    task: Task,
+    tau_s: f64,
+    reference: Option<&motion::Reference>,
+    tilt_rule: TiltRule,
+) -> ControllerConfig {
+    let mut cfg = ControllerConfig::new(task, tau_s);
+    if let Some(r) = reference {
+        cfg.reference_duration_s = r.duration_s().max(CONTROL_DT_S);
+    }
+    cfg.tilt_rule = tilt_rule;
+    cfg
+}
+
+/// Control ticks of an episode that ends at `horizon_s`, by the trainer's rule: after each
+/// step (episode time `t` = steps × the control period) the episode is over once
+/// `t + period > horizon + 1e-9`.
+pub fn episode_ticks(horizon_s: f64) -> u64 {
+    let mut k = ((horizon_s / CONTROL_DT_S).floor() as u64)
+        .saturating_sub(2)
+        .max(1);
+    while k as f64 * CONTROL_DT_S + CONTROL_DT_S <= horizon_s + 1e-9 {
+        k += 1;
+    }
+    k
+}
+
+/// The task and scene of a run: the spec's task and object placement, or `--task` in its
+/// default scene (flat without either); a `--task` that differs from the spec's is an error.
+pub fn task_and_scene(task: Option<Task>, spec: Option<&TaskSpec>) -> Result<(Task, Scene)> {
+    match (spec, task) {
+        (Some(s), Some(t)) if s.task() != t => bail!(
+            "--task {t} conflicts with --spec {} (a `{}` spec)",
+            s.source_name,
+            s.task()
+        ),
+        (Some(s), _) => Ok((s.task(), s.scene())),
+        (None, t) => {
+            let t = t.unwrap_or(Task::Flat);
+            Ok((t, Scene::default_for(t)))
+        }
+    }
+}
+
+/// The runtime's simulated robot: a [`SimHal`] world of a scene under the runtime's physics
+/// ([`RobotOptions::default`]: [`g1_model::mjcf::Physics::REFERENCE`]) with the task layer
+/// sampling every physics step. (`SimHal::read` refreshes MuJoCo's sensors before reading
+/// them, so the IMU is the current state's, as the trainer observes it: with the IMU one
+/// physics step stale, measured against `trainer eval` on the same seed, the joints drifted
+/// 8e-4 rad (fresh weights) to 3.5e-2 rad (a 10× policy head) apart within the first second;
+/// refreshed they agree to 7e-8 and 6e-6 rad, `tests/tests/runtime_unified.rs`.)
+#[derive(Debug)]
+pub struct SimRobot {
+    hal: SimHal<TaskTracker>,
+}
+
+impl SimRobot {
+    /// A world of `scene` starting at `start`, the task layer at a fresh episode.
+    pub fn new(scene: &Scene, start: &RobotState) -> Result<SimRobot> {
+        let sim = G1Sim::from_scene(scene, &RobotOptions::default())?;
+        let hal = SimHal::from_sim(&sim, start)?;
+        let mut tracker = TaskTracker::new(scene, hal.world().data().model(), None)?;
+        tracker.reset(hal.world())?;
+        Ok(SimRobot {
+            hal: hal.with_observer(tracker),
+        })
+    }
+
+    /// The simulation backend.
+    pub fn hal(&self) -> &SimHal<TaskTracker> {
+        &self.hal
+    }
+
+    /// The simulation backend, mutably (tests inject faults through it).
+    pub fn hal_mut(&mut self) -> &mut SimHal<TaskTracker> {
+        &mut self.hal
+    }
+
+    /// The task layer.
+    pub fn tracker(&self) -> &TaskTracker {
+        self.hal.observer()
+    }
+}
+
+impl Hal for SimRobot {
+    fn read(&mut self, state: &mut LowState) -> std::result::Result<(), HalError> {
+        self.hal.read(state)
+    }
+
+    fn write(&mut self, cmd: &LowCommand) -> std::result::Result<(), HalError> {
+        self.hal.write(cmd)
+    }
+}
+
+/// The task-layer report of a task state (log format 2).
+pub fn task_report(s: &TaskState) -> TaskReport {
+    let mut events = 0u8;
+    for (bit, name) in EVENT_NAMES.iter().enumerate() {
+        if Event::ALL
+            .into_iter()
+            .any(|e| e.name() == *name && s.latched(e))
+        {
+            events |= 1 << bit;
+        }
+    }
+    TaskReport {
+        t_s: s.t_s,
+        fallen: s.fallen,
+        success_latched: s.success_latched,
+        success_t_s: s.success_t_s,
+        hold_s: s.hold_s,
+        events,
+    }
+}
+
+/// The task layer's verdict on a run (Table IV, judged at physics rate).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TaskVerdict {
+    /// The task.
+    pub task: String,
+    /// Succeeded: the success hold was reached and the robot never fell (without a fall record,
+    /// see [`evaluate_log`]: the hold was reached).
+    pub success: bool,
+    /// When the hold was met, s from the run's start (`None`: never).
+    pub success_t_s: Option<f64>,
+    /// The robot fell (`None`: the log does not record it).
+    pub fallen: Option<bool>,
+    /// The success condition's consecutive hold time at the end, s (`None`: not recorded; from
+    /// the observations alone: the last observed hold progress × the required hold, so at
+    /// most the required hold).
+    pub hold_s: Option<f64>,
+    /// The task's latched events.
+    pub events: Vec<String>,
+}
+
+impl TaskVerdict {
+    /// The verdict of a task layer's state.
+    pub fn of_state(task: Task, s: &TaskState) -> TaskVerdict {
+        TaskVerdict {
+            task: task.name().into(),
+            success: s.succeeded(),
+            success_t_s: s.success_t_s,
+            fallen: Some(s.fallen),
+            hold_s: Some(s.hold_s),
+            events: Event::ALL
+                .into_iter()
+                .filter(|e| e.task() == task && s.latched(*e))
+                .map(|e| e.name().to_string())
+                .collect(),
+        }
+    }
+
+    /// The verdict of a logged task-layer report: the same as [`TaskVerdict::of_state`] of the
+    /// state it was made from.
+    pub fn of_report(task: Task, r: &TaskReport) -> TaskVerdict {
+        TaskVerdict {
+            task: task.name().into(),
+            success: r.success_latched && !r.fallen,
+            success_t_s: r.success_t_s,
+            fallen: Some(r.fallen),
+            hold_s: Some(r.hold_s),
+            events: Event::ALL
+                .into_iter()
+                .filter(|e| e.task() == task && report_latched(r, *e))
+                .map(|e| e.name().to_string())
+                .collect(),
+        }
+    }
+}
+
+fn report_latched(r: &TaskReport, e: Event) -> bool {
+    EVENT_NAMES
+        .iter()
+        .position(|n| *n == e.name())
+        .is_some_and(|bit| r.events & (1 << bit) != 0)
+}
+
+impl fmt::Display for TaskVerdict {
+    /// `task: T (success yes|no, fallen yes|no, hold H s, events: …)`.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let yes = |b: bool| if b { "yes" } else { "no" };
+        write!(
+            f,
+            "task: {} (success {}, fallen {}, hold {}, events: {})",
+            self.task,
+            yes(self.success),
+            self.fallen.map_or("not recorded", yes),
+            self.hold_s
+                .map_or("not recorded".to_string(), |h| format!("{h:.2} s")),
+            if self.events.is_empty() {
+                "none".to_string()
+            } else {
+                self.events.join(", ")
+            }
+        )
+    }
+}
+
+/// Where states come from and commands go.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BackendOptions {
+    /// The in-process MuJoCo world (lockstep: deterministic).
+    Sim,
+    /// Shared memory (iceoryx2) to `runtime sim-server` or a robot bridge.
+    Shm {
+        /// Link name.
+        link: String,
+        /// Lockstep: how long a read waits for the next state (`None`: real time, the newest
+        /// state without waiting).
+        state_timeout: Option<Duration>,
+    },
+}
+
+/// A run's settings (the command line's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOptions {
+    /// Backend.
+    pub backend: BackendOptions,
+    /// Task (observation layout; must be the policy's).
+    pub task: Task,
+    /// The simulated world's scene (sim backend).
+    pub scene: Scene,
+    /// The exported policy.
+    pub policy: PathBuf,
+    /// Reference motion file (`None`: the standing pose).
+    pub reference: Option<PathBuf>,
+    /// `--tau` ([`resolve_tau`]).
+    pub tau_s: Option<f64>,
+    /// `--duration`, s (`None`: τ + `after_release_s` if given, else [`DEFAULT_DURATION_S`]).
+    pub duration_s: Option<f64>,
+    /// The spec's time after the release (the trainer's evaluation episode: τ + this).
+    pub after_release_s: Option<f64>,
+    /// Evaluation episode whose start the simulated world takes (with a reference).
+    pub episode: usize,
+    /// Half-width of the joint noise at the start, rad.
+    pub reset_noise_rad: f64,
+    /// Pace the loop at 30 Hz on the wall clock.
+    pub realtime: bool,
+    /// Tick log to write.
+    pub log: PathBuf,
+}
+
+impl RunOptions {
+    /// A sim run of `task` in its default scene with the defaults of the command line.
+    pub fn sim(task: Task, policy: PathBuf, log: PathBuf) -> RunOptions {
+        RunOptions {
+            backend: BackendOptions::Sim,
+            task,
+            scene: Scene::default_for(task),
+            policy,
+            reference: None,
+            tau_s: None,
+            duration_s: None,
+            after_release_s: None,
+            episode: 0,
+            reset_noise_rad: DEFAULT_RESET_NOISE_RAD,
+            realtime: false,
+            log,
+        }
+    }
+}
+
+/// Where a run's robot started.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Start {
+    /// At rest in the default standing pose (sim, no reference).
+    Standing,
+    /// At the reference's first frame with the joint noise of evaluation episode `episode`.
+    ReferenceFirstFrame {
+        /// The episode.
+        episode: usize,
+        /// Noise half-width, rad.
+        reset_noise_rad: f64,
+    },
+    /// Wherever the shared-memory backend's robot is.
+    Backend,
+}
+
+impl fmt::Display for Start {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Start::Standing => write!(f, "at rest in the standing pose"),
+            Start::ReferenceFirstFrame {
+                episode,
+                reset_noise_rad,
+            } => write!(
+                f,
+                "at the reference's first frame with the joint noise of evaluation episode {episode} (±{reset_noise_rad} rad, seed {})",
+                g1_sim::EVAL_SEED
+            ),
+            Start::Backend => write!(f, "where the backend's robot is"),
+        }
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSummary {
+    /// Backend name.
+    pub backend: &'static str,
+    /// Ticks run.
+    pub ticks: u64,
+    /// τ used (logged).
+    pub tau_s: f64,
+    /// Where τ came from.
+    pub tau_source: TauSource,
+    /// The tilt rule (from the policy file).
+    pub tilt_rule: TiltRule,
+    /// Where the robot started.
+    pub start: Start,
+    /// The tick damping was entered at, and why.
+    pub damping: Option<(u64, DampingReason)>,
+    /// Records logged.
+    pub records: u64,
+    /// The sim backend's task layer at the end.
+    pub verdict: Option<TaskVerdict>,
+}
+
+/// Where states come from: the in-process world, or shared memory.
+enum Link {
+    Sim(Box<SimRobot>),
+    Shm(Box<ShmHal>),
+}
+
+impl Link {
+    /// Read the state and the task block; `Ok(false)` when no fresh state came (the watchdog's
+    /// business).
+    fn read(&mut self, state: &mut LowState, task_block: &mut [f32]) -> Result<bool> {
+        match self {
+            Link::Sim(robot) => {
+                let fresh = robot.read(state).is_ok();
+                robot.tracker().write_block(task_block)?;
+                Ok(fresh)
+            }
+            Link::Shm(hal) => {
+                let fresh = hal.read(state).is_ok();
+                let block = hal.task_block();
+                if block.len() == task_block.len() {
+                    task_block.copy_from_slice(block);
+                }
+                Ok(fresh)
+            }
+        }
+    }
+
+    fn write(&mut self, cmd: &LowCommand, tick: u64) -> Result<()> {
+        let r = match self {
+            Link::Sim(robot) => robot.write(cmd),
+            Link::Shm(hal) => hal.write(cmd),
+        };
+        r.map_err(|e| anyhow!("tick {tick}: the backend refused the command: {e}"))
+    }
+
+    /// The task layer's report after the command just written (sim backend).
+    fn report(&self) -> Option<TaskReport> {
+        match self {
+            Link::Sim(robot) => Some(task_report(robot.tracker().state())),
+            Link::Shm(_) => None,
+        }
+    }
+}
+
+fn fixed<const N: usize>(s: &str, what: &str) -> Result<heapless::String<N>> {
+    s.try_into()
+        .map_err(|_| anyhow!("{what} `{s}` is longer than {N} bytes"))
+}
+
+/// Run the 30 Hz loop and log every tick (module docs).
+pub fn run(opts: &RunOptions) -> Result<RunSummary> {
+    let reference = opts
+        .reference
+        .as_deref()
+        .map(motion::Reference::read_any)
+        .transpose()?;
+    let policy_name = opts.policy.display().to_string();
+    let mut policy = OnnxPolicy::load(&opts.policy, SessionOptions::default())?;
+    if policy.task() != opts.task {
+        bail!(
+            "{policy_name} was trained for `{}`, not `{}`",
+            policy.task(),
+            opts.task
+        );
+    }
+    let (tau_s, tau_source) = resolve_tau(opts.tau_s, policy.metadata(), &policy_name)?;
+    let ticks = match (opts.duration_s, opts.after_release_s) {
+        (Some(d), _) => {
+            if !(d.is_finite() && d > 0.0) {
+                bail!("--duration {d}: must be a positive time");
+            }
+            (d / CONTROL_DT_S).round() as u64
+        }
+        (None, Some(after)) => episode_ticks(tau_s + after),
+        (None, None) => (DEFAULT_DURATION_S / CONTROL_DT_S).round() as u64,
+    };
+    let backend = match opts.backend {
+        BackendOptions::Sim => "sim",
+        BackendOptions::Shm { .. } => "shm",
+    };
+    let meta = LogMeta {
+        task: fixed(opts.task.name(), "task name")?,
+        policy_sha256: fixed(&sha256_hex(&opts.policy)?, "sha256")?,
+        tau_s,
+        control_dt_s: CONTROL_DT_S,
+        backend: fixed(backend, "backend name")?,
+        reference_sha256: match &opts.reference {
+            Some(p) => fixed(&sha256_hex(p)?, "sha256")?,
+            None => Default::default(),
+        },
+    };
+    let (mut link, start) = match &opts.backend {
+        BackendOptions::Sim => match &reference {
+            Some(r) => (
+                Link::Sim(Box::new(SimRobot::new(
+                    &opts.scene,
+                    &start_state(r, opts.episode, opts.reset_noise_rad),
+                )?)),
+                Start::ReferenceFirstFrame {
+                    episode: opts.episode,
+                    reset_noise_rad: opts.reset_noise_rad,
+                },
+            ),
+            None => (
+                Link::Sim(Box::new(SimRobot::new(
+                    &opts.scene,
+                    &RobotState::at_rest(&g1_model::pose::DEFAULT_STANDING),
+                )?)),
+                Start::Standing,
+            ),
+        },
+        BackendOptions::Shm {
+            link,
+            state_timeout,
+        } => {
+            let hal = ShmHal::open(link, Duration::from_secs(10))?;
+            let hal = match state_timeout {
+                Some(t) => hal.lockstep(*t),
+                None => hal,
+            };
+            (Link::Shm(Box::new(hal)), Start::Backend)
+        }
+    };
+    let file = File::create(&opts.log).with_context(|| format!("create {}", opts.log.display()))?;
+    let mut log = LogWriter::new(file, &meta)?;
+    let tilt_rule = policy.metadata().tilt_rule;
+    let sampling = ReferenceSampling::Interpolated;
+    let mut ctl = Controller::new(controller_config(
+        opts.task,
+        tau_s,
+        reference.as_ref(),
+        tilt_rule,
+    ));
+    let mut task_block = [0f32; g1_model::contract::MAX_TASK_DIM];
+    let task_block = &mut task_block[..ctl.layout().task_dim()];
+    let mut state = LowState::default();
+    let mut rec = TickRecord::default();
+    let mut damping = None;
+    let period = Duration::from_secs_f64(CONTROL_DT_S);
+    let started = Instant::now();
+    for k in 0..ticks {
+        if opts.realtime {
+            let deadline = started + period.mul_f64(k as f64);
+            if let Some(sleep) = deadline.checked_duration_since(Instant::now()) {
+                std::thread::sleep(sleep);
+            }
+        }
+        let fresh = link.read(&mut state, task_block)?;
+        ctl.set_reference(
+            reference
+                .as_ref()
+                .map(|r| reference_targets(r, ctl.time_s(), sampling)),
+        );
+        ctl.tick(
+            fresh.then_some(&state),
+            task_block,
+            false,
+            &mut policy,
+            &mut rec,
+        );
+        link.write(&rec.command, rec.tick)?;
+        rec.task = link.report();
+        log.write(&rec)?;
+        if let (None, Safety::Damping(reason)) = (damping, rec.safety) {
+            damping = Some((rec.tick, reason));
+        }
+    }
+    let verdict = match &link {
+        Link::Sim(robot) => Some(TaskVerdict::of_state(opts.task, robot.tracker().state())),
+        Link::Shm(_) => None,
+    };
+    Ok(RunSummary {
+        backend,
+        ticks,
+        tau_s,
+        tau_source,
+        tilt_rule,
+        start,
+        damping,
+        records: log.records(),
+        verdict,
+    })
+}
+
+/// Re-run the controller on a log's states (its τ, the policy and reference it names) and check
+/// that every command and safety state is bit-identical; returns the ticks verified.
+pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>) -> Result<u64> {
+    let bytes = std::fs::read(log_path).with_context(|| format!("read {}", log_path.display()))?;
+    let (meta, start, version) =
+        decode_header_versioned(&bytes).map_err(|e| anyhow!("{}: {e}", log_path.display()))?;
+    let sha = sha256_hex(policy_path)?;
+    if sha != meta.policy_sha256.as_str() {
+        bail!(
+            "{} is not the policy {} was recorded with (sha256 {} vs {})",
+            policy_path.display(),
+            log_path.display(),
+            sha,
+            meta.policy_sha256
+        );
+    }
+    let reference_sha = reference_path
+        .map(sha256_hex)
+        .transpose()?
+        .unwrap_or_default();
+    if reference_sha != meta.reference_sha256.as_str() {
+        bail!(
+            "{} was recorded with reference {:?}, replay was given {:?}",
+            log_path.display(),
+            if meta.reference_sha256.is_empty() {
+                "none (standing)"
+            } else {
+                meta.reference_sha256.as_str()
+            },
+            reference_path
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "none".into())
+        );
+    }
+    let reference = reference_path
+        .map(motion::Reference::read_any)
+        .transpose()?;
+    let task: Task = meta
+        .task
+        .parse()
+        .map_err(|e| anyhow!("{}: {e}", log_path.display()))?;
+    let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
+    let sampling = ReferenceSampling::of_log_version(version);
+    let mut ctl = Controller::new(controller_config(
+        task,
+        meta.tau_s,
+        reference.as_ref(),
+        policy.metadata().tilt_rule,
+    ));
+    let layout = *ctl.layout();
+    let mut rec = TickRecord::default();
+    let zeros = [0f32; g1_model::contract::MAX_TASK_DIM];
+    let mut verified = 0u64;
+    for logged in records_of_version(&bytes, start, version) {
+        let logged = match logged {
+            Ok(r) => r,
+            Err(e) => bail!(
+                "{}: verified {verified} records, then: {e}",
+                log_path.display()
+            ),
+        };
+        let task_block = if logged.obs.is_empty() {
+            &zeros[..layout.task_dim()]
+        } else {
+            &logged.obs[layout.task_offset()..layout.task_offset() + layout.task_dim()]
+        };
+        ctl.set_reference(
+            reference
+                .as_ref()
+                .map(|r| reference_targets(r, ctl.time_s(), sampling)),
+        );
+        ctl.tick(
+            logged.state.as_ref(),
+            task_block,
+            logged.estop,
+            &mut policy,
+            &mut rec,
+        );
+        let bits = |c: &LowCommand| -> Vec<u32> {
+            c.motors
+                .iter()
+                .flat_map(|m| {
+                    [m.q_target_rad, m.dq_target_rad_s, m.kp, m.kd, m.tau_ff_nm].map(f32::to_bits)
+                })
+                .collect()
+        };
+        if rec.safety != logged.safety
+            || rec.command.mode != logged.command.mode
+            || bits(&rec.command) != bits(&logged.command)
+        {
+            let joint = bits(&rec.command)
+                .iter()
+                .zip(bits(&logged.command))
+                .position(|(a, b)| *a != b)
+                .map(|i| i / 5);
+            bail!(
+                "{}: tick {}: replayed command differs from the log (safety {:?} vs {:?}, first differing joint {:?})",
+                log_path.display(),
+                logged.tick,
+                rec.safety,
+                logged.safety,
+                joint.map(|j| g1_model::JOINTS[j].name)
+            );
+        }
+        verified += 1;
+    }
+    Ok(verified)
+}
+
+/// What a verdict was judged from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Judged {
+    /// The backend's task-layer reports (sim backend, log format 2), checked against the
+    /// logged observations.
+    TaskLayerReport,
+    /// The logged observations' task block only (no task layer at the backend, or a
+    /// version-1 log).
+    Observations,
+}
+
+impl fmt::Display for Judged {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Judged::TaskLayerReport => {
+                "the task layer's reports (checked against the logged observations)"
+            }
+            Judged::Observations => "the logged observations' task block (no task-layer report)",
+        })
+    }
+}
+
+/// When damping was entered.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DampingVerdict {
+    /// Tick.
+    pub tick: u64,
+    /// Controller time, s.
+    pub t_s: f64,
+    /// Why.
+    pub reason: String,
+}
+
+/// The run against a spec's evaluation episode (`trainer eval`: τ + the spec's time after the
+/// release).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SpecVerdict {
+    /// The spec.
+    pub spec: String,
+    /// The episode's end, s (τ + completion + success hold).
+    pub horizon_s: f64,
+    /// Its ticks (the trainer's episode length rule).
+    pub episode_ticks: u64,
+    /// The log lasts at least that long.
+    pub covers_episode: bool,
+    /// The success hold was met within the episode (and the run succeeded).
+    pub success_within_episode: bool,
+}
+
+/// A run's verdict from its log ([`evaluate_log`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LogVerdict {
+    /// The log.
+    pub log: String,
+    /// Its format version.
+    pub format_version: u32,
+    /// The backend it was recorded on.
+    pub backend: String,
+    /// Ticks logged.
+    pub ticks: u64,
+    /// Run length, s.
+    pub duration_s: f64,
+    /// The logged release time τ, s.
+    pub tau_s: f64,
+    /// What the verdict was judged from.
+    pub judged_from: Judged,
+    /// The task verdict (Table IV).
+    pub task: TaskVerdict,
+    /// When the controller entered damping, if it did.
+    pub damping: Option<DampingVerdict>,
+    /// Survived: no damping and no fall (`None`: no damping, and the fall is not recorded).
+    pub survived: Option<bool>,
+    /// Against a spec's evaluation episode.
+    pub spec: Option<SpecVerdict>,
+}
+
+/// Latched event flags of the task blocks, by event.
+const LATCHED_FIELDS: [(Event, &str); 5] = [
+    (Event::Strike, "strike_latched"),
+    (Event::BallContact, "ball_contact_latched"),
+    (Event::BallInGoal, "ball_in_goal_latched"),
+    (Event::Inversion, "inversion_latched"),
+    (
+        Event::BilateralPalmContact,
+        "bilateral_palm_contact_latched",
+    ),
+];
+
+fn field_value(layout: &Layout, obs: &[f32], name: &str) -> Option<f32> {
+    layout
+        .field(name)
+        .and_then(|(offset, _)| obs.get(offset).copied())
+}
+
+/// The hold progress the task block carries for a report's state (as the task layer writes it).
+fn report_hold_progress(task: Task, r: &TaskReport) -> f32 {
+    TaskState {
+        hold_s: r.hold_s,
+        success_latched: r.success_latched,
+        ..TaskState::default()
+    }
+    .hold_progress(task) as f32
+}
+
+/// A run's verdict from its log alone. `task` must be the log's task; `spec` adds the check
+/// against its evaluation episode.
+///
+/// The rule:
+/// - **Success** is Table IV's ([`task::success`]): the task's condition held for its hold time
+///   at physics rate and the robot never fell. With the backend's task-layer reports (the sim
+///   backend, log format 2: one per tick, taken after the tick's control period) the verdict is
+///   the last report's — the task layer's state at the run's end, the state the sim run prints
+///   — and every logged observation's task block is checked against the report before it (the
+///   block read at tick k is the task layer's state after k periods: its `hold_progress` and
+///   latched flags must be exactly what that report gives; a mismatch is an error, the log is
+///   not what its task layer measured). Without reports (the shm backend, version-1 logs) the
+///   observations are all there is: the hold was met once a logged task block's
+///   `hold_progress` is 1 (it is exactly 1 from the latch on; log walk: `log_progress_m` ≥
+///   1 m), at the latest by that tick; a fall is not recorded, so success means the hold was met.
+/// - **Survival**: no damping (the controller's safety state) and no fall (the task layer's
+///   latch: a trunk collider on the floor or an object, or the pelvis within 0.3 m of the
+///   support).
+/// - **When the hold was met**: the report's latch time (physics time from the run's start).
+pub fn evaluate_log(
+    bytes: &[u8],
+    name: &str,
+    task: Task,
+    spec: Option<&TaskSpec>,
+) -> Result<LogVerdict> {
+    let (meta, start, version) =
+        decode_header_versioned(bytes).map_err(|e| anyhow!("{name}: {e}"))?;
+    let logged: Task = meta.task.parse().map_err(|e| anyhow!("{name}: {e}"))?;
+    if logged != task {
+        bail!("{name} is a run of `{logged}`, not `{task}`");
+    }
+    let recs = records_of_version(bytes, start, version)
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| anyhow!("{name}: {e}: a verdict needs the whole run"))?;
+    let Some(last) = recs.last() else {
+        bail!("{name}: the log has no records");
+    };
+    let layout = Layout::new(task);
+    let reported = recs.iter().filter(|r| r.task.is_some()).count();
+    let (verdict, judged_from) = if reported == 0 {
+        (
+            verdict_from_observations(task, &layout, &recs),
+            Judged::Observations,
+        )
+    } else if reported != recs.len() {
+        bail!(
+            "{name}: {reported} of {} records carry a task-layer report (a log has one on every tick or on none)",
+            recs.len()
+        );
+    } else {
+        check_observations(name, task, &layout, &recs)?;
+        let report = last.task.unwrap_or_default();
+        (
+            TaskVerdict::of_report(task, &report),
+            Judged::TaskLayerReport,
+        )
+    };
+    let damping = recs.iter().find_map(|r| match r.safety {
+        Safety::Damping(reason) => Some(DampingVerdict {
+            tick: r.tick,
+            t_s: r.tick as f64 * meta.control_dt_s,
+            reason: format!("{reason:?}"),
+        }),
+        Safety::Running => None,
+    });
+    let survived = match (&damping, verdict.fallen) {
+        (Some(_), _) | (None, Some(true)) => Some(false),
+        (None, Some(false)) => Some(true),
+        (None, None) => None,
+    };
+    let ticks = recs.len() as u64;
+    let spec = spec.map(|s| {
+        let horizon_s = meta.tau_s + s.after_release_s();
+        let n = episode_ticks(horizon_s);
+        SpecVerdict {
+            spec: s.source_name.clone(),
+            horizon_s,
+            episode_ticks: n,
+            covers_episode: ticks >= n,
+            success_within_episode: verdict.success
+                && verdict
+                    .success_t_s
+                    .is_some_and(|t| t <= n as f64 * meta.control_dt_s + 1e-9),
+        }
+    });
+    Ok(LogVerdict {
+        log: name.into(),
+        format_version: version,
+        backend: meta.backend.to_string(),
+        ticks,
+        duration_s: ticks as f64 * meta.control_dt_s,
+        tau_s: meta.tau_s,
+        judged_from,
+        task: verdict,
+        damping,
+        survived,
+        spec,
+    })
+}
+
+/// Every logged task block against the report before it ([`evaluate_log`]).
+fn check_observations(name: &str, task: Task, layout: &Layout, recs: &[TickRecord]) -> Result<()> {
+    for (k, r) in recs.iter().enumerate() {
+        if r.obs.is_empty() {
+            continue;
+        }
+        let before = match k {
+            0 => TaskReport::default(),
+            _ => recs[k - 1].task.unwrap_or_default(),
+        };
+        if let Some(got) = field_value(layout, &r.obs, "hold_progress") {
+            let want = report_hold_progress(task, &before);
+            if got.to_bits() != want.to_bits() {
+                bail!(
+                    "{name}: tick {}: the observed hold_progress {got} is not the task layer's {want}",
+                    r.tick
+                );
+            }
+        }
+        for (event, field) in LATCHED_FIELDS {
+            if let Some(got) = field_value(layout, &r.obs, field) {
+                let want = report_latched(&before, event);
+                if (got == 1.0) != want {
+                    bail!(
+                        "{name}: tick {}: the observed {field} ({got}) is not the task layer's ({want})",
+                        r.tick
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The verdict of the logged task blocks alone ([`evaluate_log`]).
+fn verdict_from_observations(task: Task, layout: &Layout, recs: &[TickRecord]) -> TaskVerdict {
+    let observed: Vec<&TickRecord> = recs.iter().filter(|r| !r.obs.is_empty()).collect();
+    let need = task::success::hold_s(task);
+    let met = |r: &TickRecord| match task {
+        Task::Flat => false,
+        Task::LogWalk => field_value(layout, &r.obs, "log_progress_m")
+            .is_some_and(|p| f64::from(p) >= task::success::LOG_DISTANCE_M),
+        _ => field_value(layout, &r.obs, "hold_progress").is_some_and(|p| p == 1.0),
+    };
+    let success_t_s = observed
+        .iter()
+        .find(|r| met(r))
+        .map(|r| r.tick as f64 * CONTROL_DT_S);
+    let last = observed.last();
+    TaskVerdict {
+        task: task.name().into(),
+        success: success_t_s.is_some(),
+        success_t_s,
+        fallen: None,
+        hold_s: last.and_then(|r| {
+            field_value(layout, &r.obs, "hold_progress")
+                .filter(|_| need.is_finite())
+                .map(|p| f64::from(p) * need)
+        }),
+        events: LATCHED_FIELDS
+            .iter()
+            .filter(|(e, field)| {
+                e.task() == task
+                    && last.is_some_and(|r| field_value(layout, &r.obs, field) == Some(1.0))
+            })
+            .map(|(e, _)| e.name().to_string())
+            .collect(),
+    }
+}
+
+impl fmt::Display for LogVerdict {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "eval: {} ({} backend, log format {}, {} ticks = {:.2} s, τ = {} s), judged from {}",
+            self.log,
+            self.backend,
+            self.format_version,
+            self.ticks,
+            self.duration_s,
+            self.tau_s,
+            self.judged_from
+        )?;
+        writeln!(f, "  {}", self.task)?;
+        match self.task.success_t_s {
+            Some(t) => writeln!(f, "  hold met at {t:.3} s")?,
+            None => writeln!(f, "  hold never met")?,
+        }
+        let survival = match self.survived {
+            Some(true) => "yes".to_string(),
+            Some(false) => "no".to_string(),
+            None => "no damping; falls are not recorded".to_string(),
+        };
+        match &self.damping {
+            Some(d) => writeln!(
+                f,
+                "  survival: {survival} (damping from tick {} at {:.3} s: {})",
+                d.tick, d.t_s, d.reason
+            )?,
+            None => writeln!(f, "  survival: {survival} (running throughout)")?,
+        }
+        if let Some(s) = &self.spec {
+            writeln!(
+                f,
+                "  spec {}: evaluation episode to {:.3} s ({} ticks): {}; success within it: {}",
+                s.spec,
+                s.horizon_s,
+                s.episode_ticks,
+                if s.covers_episode {
+                    "the log covers it"
+                } else {
+                    "the log is shorter"
+                },
+                if s.success_within_episode {
+                    "yes"
+                } else {
+                    "no"
+                }
+            )?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn event_names_are_the_task_layers() {
+        let names: Vec<&str> = Event::ALL.iter().map(|e| e.name()).collect();
+        assert_eq!(names, EVENT_NAMES);
+        let mut s = TaskState {
+            on_box_top_latched: true,
+            strike_latched: true,
+            fallen: true,
+            hold_s: 0.25,
+            ..TaskState::default()
+        };
+        assert_eq!(task_report(&s).events, 0b010_0001);
+        for task in Task::ALL {
+            assert_eq!(
+                TaskVerdict::of_report(task, &task_report(&s)),
+                TaskVerdict::of_state(task, &s)
+            );
+        }
+        s.success_latched = true;
+        s.fallen = false;
+        s.success_t_s = Some(3.5);
+        let v = TaskVerdict::of_state(Task::BoxJump, &s);
+        assert_eq!(v, TaskVerdict::of_report(Task::BoxJump, &task_report(&s)));
+        assert_eq!(
+            v.to_string(),
+            "task: box-jump (success yes, fallen no, hold 0.25 s, events: on-box-top)"
+        );
+    }
+
+    /// A box-jump log of `n` ticks whose task layer holds the success condition from period 30
+    /// on (latching after 60 more), every observation's task block as the task layer writes it;
+    /// `reports`: whether the records carry the reports (sim backend) or not (shm).
+    fn success_log(n: u64, reports: bool, fallen_at: Option<u64>) -> Vec<u8> {
+        let task = Task::BoxJump;
+        let layout = Layout::new(task);
+        let meta = LogMeta {
+            task: fixed(task.name(), "task").unwrap(),
+            policy_sha256: Default::default(),
+            tau_s: 1.0,
+            control_dt_s: CONTROL_DT_S,
+            backend: fixed(if reports { "sim" } else { "shm" }, "backend").unwrap(),
+            reference_sha256: Default::default(),
+        };
+        let mut w = LogWriter::new(Vec::new(), &meta).unwrap();
+        let (hold_at, _) = layout.field("hold_progress").unwrap();
+        let mut before = TaskReport::default();
+        let mut latched_at = None;
+        for k in 0..n {
+            let periods = k + 1;
+            let hold_s = periods.saturating_sub(30) as f64 * CONTROL_DT_S;
+            if latched_at.is_none() && hold_s + 1e-9 >= 2.0 {
+                latched_at = Some(periods as f64 * CONTROL_DT_S);
+            }
+            let after = TaskReport {
+                t_s: periods as f64 * CONTROL_DT_S,
+                fallen: fallen_at.is_some_and(|f| k >= f),
+                success_latched: latched_at.is_some(),
+                success_t_s: latched_at,
+                hold_s,
+                events: if hold_s > 0.0 { 1 << 5 } else { 0 },
+            };
+            let mut obs = vec![0f32; layout.obs_dim()];
+            obs[hold_at] = report_hold_progress(task, &before);
+            let rec = TickRecord {
+                tick: k,
+                obs: heapless::Vec::from_slice(&obs).unwrap(),
+                task: reports.then_some(after),
+                ..TickRecord::default()
+            };
+            w.write(&rec).unwrap();
+            before = after;
+        }
+        w.into_inner()
+    }
+
+    #[test]
+    fn a_held_success_is_judged_from_the_reports_or_from_the_observations_alone() {
+        let spec = TaskSpec::bundled(Task::BoxJump).expect("spec");
+        let v = evaluate_log(
+            &success_log(100, true, None),
+            "a.log",
+            Task::BoxJump,
+            Some(&spec),
+        )
+        .unwrap();
+        assert_eq!(v.judged_from, Judged::TaskLayerReport);
+        assert!(v.task.success && v.task.fallen == Some(false));
+        assert_eq!(v.task.success_t_s, Some(90.0 * CONTROL_DT_S));
+        assert_eq!(v.task.events, ["on-box-top"]);
+        assert_eq!(v.survived, Some(true));
+        let s = v.spec.as_ref().unwrap();
+        assert_eq!(s.horizon_s, 1.0 + spec.after_release_s());
+        assert!(!s.covers_episode && s.success_within_episode);
+        // Without reports: the hold was met where an observation's hold_progress reached 1 (the
+        // state after period 90 is read at tick 90); a fall is not known.
+        let o = evaluate_log(&success_log(100, false, None), "b.log", Task::BoxJump, None).unwrap();
+        assert_eq!(o.judged_from, Judged::Observations);
+        assert!(o.task.success);
+        assert_eq!(o.task.success_t_s, Some(90.0 * CONTROL_DT_S));
+        assert_eq!((o.task.fallen, o.survived), (None, None));
+        assert_eq!(
+            o.task.hold_s,
+            Some(2.0),
+            "the observed progress × the hold, at most it"
+        );
+        // The latch in the last tick's period: in its report, in no observation (none follows).
+        let last = |reports| {
+            evaluate_log(
+                &success_log(90, reports, None),
+                "c.log",
+                Task::BoxJump,
+                None,
+            )
+            .unwrap()
+            .task
+            .success
+        };
+        assert!(last(true) && !last(false));
+        let short = evaluate_log(&success_log(89, true, None), "e.log", Task::BoxJump, None);
+        assert!(!short.unwrap().task.success, "one period short of the hold");
+        // A fall after the latch: Table IV's success needs the robot never to have fallen.
+        let f = evaluate_log(
+            &success_log(100, true, Some(95)),
+            "d.log",
+            Task::BoxJump,
+            None,
+        )
+        .unwrap();
+        assert!(!f.task.success && f.task.fallen == Some(true) && f.survived == Some(false));
+        assert!(
+            f.to_string().contains(
+                "task: box-jump (success no, fallen yes, hold 2.33 s, events: on-box-top)"
+            ),
+            "{f}"
+        );
+        // Reports on some ticks only: refused.
+        let mut mixed = success_log(3, true, None);
+        let (_, start, version) = decode_header_versioned(&mixed).unwrap();
+        let recs: Vec<_> = records_of_version(&mixed, start, version)
+            .collect::<std::result::Result<_, _>>()
+            .unwrap();
+        let (meta, _) = crate::log::decode_header(&mixed).unwrap();
+        let mut w = LogWriter::new(Vec::new(), &meta).unwrap();
+        for (k, r) in recs.into_iter().enumerate() {
+            w.write(&TickRecord {
+                task: if k == 1 { None } else { r.task },
+                ..r
+            })
+            .unwrap();
+        }
+        mixed = w.into_inner();
+        let e = evaluate_log(&mixed, "m.log", Task::BoxJump, None).unwrap_err();
+        assert!(e.to_string().contains("2 of 3 records"), "{e}");
+    }
+
+    #[test]
+    fn episode_ticks_follow_the_trainers_truncation_rule() {
+        // Mirror of the trainer's test: τ 0.5 s + 0.3 s → 24 control steps.
+        assert_eq!(episode_ticks(0.8), 24);
+        assert_eq!(episode_ticks(0.5), 15);
+        assert_eq!(episode_ticks(2.3 + 4.5), 204);
+        assert_eq!(episode_ticks(0.01), 1);
+        for k in 1..400u64 {
+            let h = k as f64 / 30.0;
+            let n = episode_ticks(h);
+            assert!(n as f64 * CONTROL_DT_S + CONTROL_DT_S > h + 1e-9);
+            assert!(n == 1 || (n - 1) as f64 * CONTROL_DT_S + CONTROL_DT_S <= h + 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_spec_sets_the_task_and_scene_and_a_conflicting_task_is_refused() {
+        let spec = TaskSpec::bundled(Task::BoxJump).expect("bundled");
+        let (t, scene) = task_and_scene(None, Some(&spec)).expect("spec");
+        assert_eq!((t, scene), (Task::BoxJump, spec.scene()));
+        assert!(task_and_scene(Some(Task::BoxJump), Some(&spec)).is_ok());
+        let e = task_and_scene(Some(Task::Football), Some(&spec))
+            .expect_err("conflict")
+            .to_string();
+        assert!(e.contains("--task football conflicts with --spec"), "{e}");
+        assert_eq!(
+            task_and_scene(None, None).expect("flat").0,
+            Task::Flat,
+            "flat without either"
+        );
+    }
+}

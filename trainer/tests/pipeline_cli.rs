@@ -1,0 +1,148 @@
+//! The method end to end through the binary at the tiny preset: `trainer pipeline` on the
+//! synthetic box-jump attempt (reference → track → finetune-start → select-reward → unified →
+//! sweep → export → task-only), a re-run that skips every finished stage, `trainer chain` at a
+//! release the tiny tracker reaches, and `--dry-run` at the paper preset.
+
+mod common;
+use common::{json, ok, s, trainer};
+
+#[test]
+fn the_pipeline_runs_every_stage_resumes_as_a_no_op_and_exports_tau_star() {
+    let d = common::tmp("pipeline-cli", "box-jump");
+    let out_dir = d.join("p");
+    let args = [
+        "pipeline",
+        "synthetic",
+        "--spec",
+        "box-jump",
+        "--preset",
+        "tiny",
+        "--out",
+        s(&out_dir),
+        "--episodes",
+        "2",
+        "--sweep-points",
+        "3",
+    ];
+    let out = ok(&trainer(&args));
+    assert!(
+        out.contains("synthetic"),
+        "the reference is labelled: {out}"
+    );
+    for f in [
+        "reference.ref",
+        "track/metrics.csv",
+        "track-start/metrics.csv",
+        "select-reward/selection.json",
+        "select-reward/selection.png",
+        "unified/metrics.csv",
+        "unified/curves.png",
+        "sweep/sweep.json",
+        "sweep/sweep.csv",
+        "sweep/sweep.png",
+        "unified.onnx",
+        "task-only/metrics.csv",
+        "summary.md",
+        "summary.json",
+    ] {
+        assert!(out_dir.join(f).is_file(), "{f} missing");
+    }
+    // Every candidate of the spec had a run folder with the same budget.
+    let sel = json(&out_dir.join("select-reward/selection.json"));
+    let cands = sel["candidates"].as_array().expect("candidates");
+    assert_eq!(cands.len(), 3);
+    for c in cands {
+        let run = std::path::PathBuf::from(c["run"].as_str().expect("run"));
+        let csv = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics");
+        assert_eq!(csv.lines().count(), 4, "3 iterations each");
+    }
+    assert!(
+        cands
+            .iter()
+            .any(|c| c["name"].as_str() == sel["best"].as_str())
+    );
+    // The unified metrics carry every task term of the kept candidate.
+    let header = std::fs::read_to_string(out_dir.join("unified/metrics.csv")).expect("csv");
+    let header = header.lines().next().expect("header");
+    assert!(
+        header.contains("task_reward,success_rate,task."),
+        "{header}"
+    );
+    // τ* is in the sweep, the checkpoint and the exported file's metadata.
+    let sweep = json(&out_dir.join("sweep/sweep.json"));
+    let tau_star = sweep["tau_star_s"].as_f64().expect("tau_star_s");
+    let points = sweep["points"].as_array().expect("points");
+    assert_eq!(points.len(), 5, "3 grid points + the window's two ends");
+    assert!(points.iter().any(|p| p["tau_s"].as_f64() == Some(tau_star)));
+    let ck = out_dir.join("unified/checkpoints/iter_000003.safetensors");
+    let c = policy_export::checkpoint::Checkpoint::load(&ck).expect("checkpoint");
+    assert_eq!(c.tau_star_s, Some(tau_star));
+    let check = ok(&std::process::Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(["eval", s(&ck), "--episodes", "1"])
+        .output()
+        .expect("eval"));
+    assert!(check.contains("success"), "{check}");
+    let onnx = policy_export::OnnxPolicy::load(
+        &out_dir.join("unified.onnx"),
+        policy_export::SessionOptions::default(),
+    )
+    .expect("onnx");
+    assert_eq!(onnx.metadata().tau_star_s, Some(tau_star));
+    let summary = json(&out_dir.join("summary.json"));
+    assert!(summary["ablation"].as_array().map_or(0, Vec::len) >= 2);
+
+    // Re-run: every stage is found finished; nothing retrains, the parameters stay.
+    let before = std::fs::read(&ck).expect("read");
+    let again = ok(&trainer(&args));
+    assert!(again.contains("reward selection done"), "{again}");
+    assert_eq!(std::fs::read(&ck).expect("read"), before);
+
+    // Chaining at a release the tiny tracker reaches: start states, a completion policy, the
+    // jerk comparison.
+    let chain_dir = d.join("chain");
+    let out = ok(&trainer(&[
+        "chain",
+        "--from",
+        s(&out_dir.join("track-start")),
+        "--out",
+        s(&chain_dir),
+        "--unified",
+        s(&ck),
+        "--tau-star",
+        "0.3",
+        "--iterations",
+        "2",
+        "--episodes",
+        "2",
+        "--pool",
+        "4",
+    ]));
+    assert!(out.contains("chaining / unified"), "{out}");
+    let r = json(&chain_dir.join("chain.json"));
+    assert!(r["pool"].as_u64().unwrap_or(0) > 0);
+    assert!(chain_dir.join("jerk.png").is_file());
+    assert!(chain_dir.join("completion/metrics.csv").is_file());
+    let ratio = r["jerk"]["ratio_after"].as_f64().expect("ratio");
+    assert!(ratio.is_finite() && ratio > 0.0, "{ratio}");
+
+    // The paper preset: the same command checked and priced, nothing trained.
+    let dry = ok(&trainer(&[
+        "pipeline",
+        "synthetic",
+        "--spec",
+        "box-jump",
+        "--preset",
+        "paper",
+        "--envs",
+        "64",
+        "--out",
+        s(&d.join("paper")),
+        "--dry-run",
+    ]));
+    assert!(
+        dry.contains("select-reward") && dry.contains("900 iterations"),
+        "{dry}"
+    );
+    assert!(!d.join("paper/track").exists());
+    let _ = std::fs::remove_dir_all(&d);
+}
