@@ -686,6 +686,22 @@ impl BatchSim {
     }
 }
 
+/// The robot state of a reference motion at time `t_s`: the sampled frame's pose and joint
+/// velocities, and the pelvis velocity by central difference (`motion::Reference::
+/// root_velocity`). Where the trainer's episodes and the runtime's simulated runs start.
+pub fn reference_state(reference: &motion::Reference, t_s: f64) -> RobotState {
+    let f = reference.sample(t_s);
+    let (lin, ang) = reference.root_velocity(t_s);
+    RobotState {
+        pelvis_in_world_m: f.pelvis_in_world_m,
+        pelvis_quat_wxyz: f.pelvis_quat_wxyz,
+        pelvis_lin_vel_in_world_m_s: lin,
+        pelvis_ang_vel_in_body_rad_s: ang,
+        q_rad: f.q_rad,
+        dq_rad_s: f.dq_rad_s,
+    }
+}
+
 /// Perturb joint positions by uniform noise of half-width `half_width_rad`, drawn joint by
 /// joint in motor order from `rng`, clamped to the joint ranges: the reset noise of the
 /// trainer's episodes, shared so that the runtime's simulated run can start exactly where an

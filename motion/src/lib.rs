@@ -97,6 +97,20 @@ pub struct RefFrame {
     pub foot_contact: [bool; 2],
 }
 
+impl RefFrame {
+    /// What the observation's reference block compares the robot with: the pelvis pose and
+    /// the hands and feet ([`TRACKED_BODIES`] 2–5), in the world frame. The trainer and the
+    /// runtime both build their reference targets here.
+    pub fn targets(&self) -> g1_model::contract::ReferenceTargets {
+        let b = &self.bodies_in_world_m;
+        g1_model::contract::ReferenceTargets {
+            root_in_world_m: self.pelvis_in_world_m,
+            root_quat_wxyz: self.pelvis_quat_wxyz,
+            hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
+        }
+    }
+}
+
 /// A reference motion.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Reference {

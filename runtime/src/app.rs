@@ -5,7 +5,7 @@
 //!   measured point of no return (`tracc.tau_star_s`), else the middle of its PoNR window
 //!   (`tracc.ponr_window_s`), else an error naming the missing choice;
 //! - [`start_state`]: where a simulated run with a reference starts — the reference's first
-//!   frame (pose and velocities, the state `trainer::env::reset_state(reference, 0.0)` computes)
+//!   frame (pose and velocities, `g1_sim::reference_state`, as the trainer's episodes start)
 //!   plus the trainer's seeded joint noise of evaluation episode `I`
 //!   (`g1_sim::perturb_joints(&mut g1_sim::world_rng(g1_sim::EVAL_SEED, I), …)`), so that
 //!   `runtime --episode I` starts exactly where episode `I` of `trainer eval` starts;
@@ -119,21 +119,8 @@ pub fn resolve_tau(
     Ok((tau_s, source))
 }
 
-/// The robot state of a reference frame at time `t_s`: pose, joint velocities and the pelvis
-/// velocity by central difference (the state `trainer::env::reset_state` computes, here
-/// without the trainer's dependencies).
-pub fn reference_state(reference: &motion::Reference, t_s: f64) -> RobotState {
-    let f = reference.sample(t_s);
-    let (lin, ang) = reference.root_velocity(t_s);
-    RobotState {
-        pelvis_in_world_m: f.pelvis_in_world_m,
-        pelvis_quat_wxyz: f.pelvis_quat_wxyz,
-        pelvis_lin_vel_in_world_m_s: lin,
-        pelvis_ang_vel_in_body_rad_s: ang,
-        q_rad: f.q_rad,
-        dq_rad_s: f.dq_rad_s,
-    }
-}
+/// The robot state of a reference frame at time `t_s` (the trainer's episode start too).
+pub use g1_sim::reference_state;
 
 /// Where episode `episode` of `trainer eval` starts: the reference's first frame with the
 /// trainer's joint noise of half-width `reset_noise_rad`, drawn from world `episode`'s stream
@@ -190,17 +177,8 @@ pub fn reference_targets(
                 hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
             }
         }
-        ReferenceSampling::Interpolated => {
-            // As the trainer's `reference_targets(&reference.sample(t))`. TRACKED_BODIES:
-            // pelvis, torso, left palm, right palm, left foot, right foot.
-            let f = r.sample(t_s);
-            let b = &f.bodies_in_world_m;
-            ReferenceTargets {
-                root_in_world_m: f.pelvis_in_world_m,
-                root_quat_wxyz: f.pelvis_quat_wxyz,
-                hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
-            }
-        }
+        // As the trainer samples it: interpolated, the targets from the shared `RefFrame::targets`.
+        ReferenceSampling::Interpolated => r.sample(t_s).targets(),
     }
 }
 

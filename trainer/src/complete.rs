@@ -16,7 +16,7 @@ use trainer::env::{ReleaseTime, ResetMode, StartState, TrackingEnv};
 use trainer::policy::Policy;
 use trainer::train::{self, RunDir, Stage, TrainConfig};
 
-use crate::stages::{self, EvalPolicy, EvalReport, EvalRun, QTrace};
+use crate::stages::{self, EvalPolicy, EvalReport, EvalRun, QTrace, run_of};
 
 /// Arguments shared by the stages that continue a run.
 #[derive(clap::Args, Debug, Clone)]
@@ -526,15 +526,6 @@ pub fn run_sweep(
     }
     b.finish_and_clear();
     Ok((points, physics))
-}
-
-/// The run folder of a checkpoint `runs/x/checkpoints/iter_N.safetensors` (`runs/x`).
-fn run_of(checkpoint: &Path) -> Option<PathBuf> {
-    checkpoint
-        .parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .filter(|r| r.join("config.json").is_file())
 }
 
 /// `trainer sweep`.

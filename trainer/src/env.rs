@@ -567,20 +567,6 @@ fn robot_targets(s: &RobotState) -> ReferenceTargets {
     }
 }
 
-fn reference_targets(f: &motion::RefFrame) -> ReferenceTargets {
-    // TRACKED_BODIES: pelvis, torso, left palm, right palm, left foot, right foot.
-    ReferenceTargets {
-        root_in_world_m: f.pelvis_in_world_m,
-        root_quat_wxyz: f.pelvis_quat_wxyz,
-        hands_feet_in_world_m: [
-            f.bodies_in_world_m[2],
-            f.bodies_in_world_m[3],
-            f.bodies_in_world_m[4],
-            f.bodies_in_world_m[5],
-        ],
-    }
-}
-
 /// Tracking errors (mean-squared) of a robot state against a reference frame.
 pub fn tracking_errors(s: &RobotState, r: &motion::RefFrame) -> [f64; 4] {
     let n = NUM_JOINTS as f64;
@@ -593,7 +579,7 @@ pub fn tracking_errors(s: &RobotState, r: &motion::RefFrame) -> [f64; 4] {
         .sum::<f64>()
         / n;
     let robot = robot_targets(s);
-    let refr = reference_targets(r);
+    let refr = r.targets();
     let mut ee = 0.0;
     for k in 0..4 {
         let rel = |t: &ReferenceTargets, q: &[f64; 4]| {
@@ -1035,19 +1021,9 @@ struct Shared {
     tilt: TiltRule,
 }
 
-/// The robot state of a reference frame at time `t_s` (pose and velocities).
-pub fn reset_state(reference: &Reference, t_s: f64) -> RobotState {
-    let f = reference.sample(t_s);
-    let (lin, ang) = reference.root_velocity(t_s);
-    RobotState {
-        pelvis_in_world_m: f.pelvis_in_world_m,
-        pelvis_quat_wxyz: f.pelvis_quat_wxyz,
-        pelvis_lin_vel_in_world_m_s: lin,
-        pelvis_ang_vel_in_body_rad_s: ang,
-        q_rad: f.q_rad,
-        dq_rad_s: f.dq_rad_s,
-    }
-}
+/// The robot state of a reference frame at time `t_s` (pose and velocities): the shared
+/// [`g1_sim::reference_state`], which the runtime's simulated runs start from too.
+pub use g1_sim::reference_state as reset_state;
 
 /// The error of a [`BatchSim::for_each_with`] pass.
 fn batch_error((i, e): (usize, Option<EnvError>)) -> EnvError {
@@ -1167,7 +1143,7 @@ fn observe(w: &World, slot: &mut Slot, sh: &Shared, into_final: bool) -> Result<
         tau_s: tau_of(slot, sh),
         duration_s: sh.reference.duration_s(),
     };
-    let reference_now = reference_targets(&sh.reference.sample(t));
+    let reference_now = sh.reference.sample(t).targets();
     let out = if into_final {
         &mut slot.final_obs
     } else {

@@ -717,19 +717,23 @@ pub fn print_report(r: &EvalReport) {
     }
 }
 
+/// The run folder of a checkpoint `runs/x/checkpoints/iter_N.safetensors` (`runs/x`), if it is
+/// in one.
+pub(crate) fn run_of(checkpoint: &Path) -> Option<PathBuf> {
+    checkpoint
+        .parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .filter(|r| r.join("config.json").is_file())
+}
+
 /// `trainer eval`.
 pub fn eval(a: &EvalArgs) -> Result<()> {
     let scripted = a.checkpoint.strip_prefix("scripted:");
     let untrained = a.checkpoint.strip_prefix("untrained:");
     let run = a.run.clone().or_else(|| {
         (scripted.is_none() && untrained.is_none())
-            .then(|| {
-                Path::new(&a.checkpoint)
-                    .parent()
-                    .and_then(Path::parent)
-                    .map(Path::to_path_buf)
-                    .filter(|r| r.join("config.json").is_file())
-            })
+            .then(|| run_of(Path::new(&a.checkpoint)))
             .flatten()
     });
     let scratch = std::env::temp_dir().join(format!("tracc-eval-{}", std::process::id()));
