@@ -639,10 +639,10 @@ pub fn write_sweep(s: &Sweep, out: &Path) -> Result<()> {
         &[plot::AnnotatedChart {
             chart: plot::Chart {
                 title: format!(
-                    "{}: release-time sweep ({} episodes per τ)",
+                    "{}: release-time sweep ({} episodes per tau)",
                     s.task, s.episodes
                 ),
-                x_label: "release time τ (s)".into(),
+                x_label: "release time tau (s)".into(),
                 y_label: "rate".into(),
                 series: vec![
                     plot::Series {
@@ -659,6 +659,15 @@ pub fn write_sweep(s: &Sweep, out: &Path) -> Result<()> {
                             .collect(),
                         color: [150, 150, 150],
                     },
+                    plot::Series {
+                        name: "reached tau".into(),
+                        points: s
+                            .points
+                            .iter()
+                            .map(|p| (p.tau_s, p.reached_tau_rate))
+                            .collect(),
+                        color: [120, 180, 120],
+                    },
                 ],
             },
             bands: vec![plot::Band {
@@ -670,7 +679,7 @@ pub fn write_sweep(s: &Sweep, out: &Path) -> Result<()> {
                 x: s.tau_star_s,
                 color: [200, 60, 40],
                 dashed: true,
-                label: format!("τ* {:.2} s", s.tau_star_s),
+                label: format!("tau* {:.2} s", s.tau_star_s),
             }],
             y_range: Some((0.0, 1.0)),
             markers: true,
@@ -920,8 +929,14 @@ pub fn chain(a: &ChainArgs) -> Result<ChainReport> {
     let run = RunDir {
         path: a.base.out.join("completion"),
     };
+    // How many tracker episodes the pool came from, kept beside the run for a resumed chain.
+    let pool_file = a.base.out.join("pool.json");
     let pool = if run.resume().is_file() {
-        (Vec::new(), 0)
+        let attempts = std::fs::read_to_string(&pool_file)
+            .ok()
+            .and_then(|t| serde_json::from_str::<[usize; 2]>(&t).ok())
+            .map_or(0, |[_, attempts]| attempts);
+        (Vec::new(), attempts)
     } else {
         let target = a.pool.unwrap_or(cfg.n_envs * 4);
         println!(
@@ -935,6 +950,11 @@ pub fn chain(a: &ChainArgs) -> Result<ChainReport> {
             );
         }
         println!("  {} of {attempts} tracker episodes reached τ*", p.len());
+        std::fs::create_dir_all(&a.base.out)?;
+        policy_export::write_atomically(
+            &pool_file,
+            serde_json::to_string(&[p.len(), attempts])?.as_bytes(),
+        )?;
         (p, attempts)
     };
     let (pool_len, attempts) = (pool.0.len(), pool.1);
@@ -1047,10 +1067,10 @@ pub fn write_chain(r: &ChainReport, out: &Path) -> Result<()> {
         &[plot::AnnotatedChart {
             chart: plot::Chart {
                 title: format!(
-                    "normalised joint jerk aligned at τ* = {:.2} s",
+                    "normalised joint jerk aligned at tau* = {:.2} s",
                     r.tau_star_s
                 ),
-                x_label: "t − τ* (s)".into(),
+                x_label: "t - tau* (s)".into(),
                 y_label: "normalised jerk".into(),
                 series: vec![
                     series("unified", &j.unified, [40, 110, 200]),

@@ -575,11 +575,14 @@ pub fn write_summary(s: &Summary, out: &Path) -> Result<()> {
             "\n## Release-time sweep ({} episodes per τ; window [{}, {}] s)\n",
             sw.episodes, sw.window_s[0], sw.window_s[1]
         )?;
-        writeln!(md, "| τ (s) | success | survival |\n|---|---|---|")?;
+        writeln!(
+            md,
+            "| τ (s) | success | survival | reached τ |\n|---|---|---|---|"
+        )?;
         for p in &sw.points {
             writeln!(
                 md,
-                "| {:.3}{} | {} | {} |",
+                "| {:.3}{} | {} | {} | {} |",
                 p.tau_s,
                 if p.tau_s == sw.tau_star_s {
                     " (τ*)"
@@ -587,7 +590,8 @@ pub fn write_summary(s: &Summary, out: &Path) -> Result<()> {
                     ""
                 },
                 pct(p.success_rate),
-                pct(p.survival_rate)
+                pct(p.survival_rate),
+                pct(p.reached_tau_rate)
             )?;
         }
         writeln!(
