@@ -58,9 +58,9 @@ enum Cmd {
         /// Output folder (scene MJCF and a per-control-step CSV trace).
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
-        /// Fraction of the `small` preset's iterations the demo's pipeline trains (about 15
-        /// minutes in all on 2 cores at 0.15).
-        #[arg(long, default_value_t = 0.15)]
+        /// Fraction of the `small` preset's iterations the demo's pipeline trains (0.5: about
+        /// 15 minutes in all on 2 cores).
+        #[arg(long, default_value_t = 0.5)]
         budget: f64,
         /// Only the stand: skip the pipeline.
         #[arg(long)]

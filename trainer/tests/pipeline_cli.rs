@@ -146,3 +146,56 @@ fn the_pipeline_runs_every_stage_resumes_as_a_no_op_and_exports_tau_star() {
     assert!(!d.join("paper/track").exists());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn every_task_runs_the_pipeline_end_to_end_on_its_synthetic_attempt() {
+    // The other five tasks (box jump runs the whole pipeline above): one iteration per stage,
+    // one episode per evaluation point, no ablations — each task's attempt, spec, scene, task
+    // layer, reward candidates, sweep and export work together.
+    let d = common::tmp("pipeline-cli", "all-tasks");
+    for task in [
+        "kick-target",
+        "football",
+        "backflip",
+        "handstand",
+        "log-walk",
+    ] {
+        let out_dir = d.join(task);
+        let out = ok(&trainer(&[
+            "pipeline",
+            "synthetic",
+            "--spec",
+            task,
+            "--preset",
+            "tiny",
+            "--budget",
+            "0.34",
+            "--out",
+            s(&out_dir),
+            "--episodes",
+            "1",
+            "--sweep-points",
+            "1",
+            "--no-ablations",
+        ]));
+        assert!(
+            out.contains(&format!("synthetic {task} attempt")),
+            "{task}: {out}"
+        );
+        let summary = json(&out_dir.join("summary.json"));
+        assert_eq!(summary["task"].as_str(), Some(task));
+        assert!(
+            summary["reference_source"]
+                .as_str()
+                .is_some_and(|r| r.starts_with("synthetic")),
+            "{task}: the reference is labelled synthetic"
+        );
+        let sweep = json(&out_dir.join("sweep/sweep.json"));
+        assert!(
+            sweep["tau_star_s"].as_f64().is_some_and(f64::is_finite),
+            "{task}"
+        );
+        assert!(out_dir.join("unified.onnx").is_file(), "{task}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
