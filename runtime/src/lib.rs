@@ -16,6 +16,7 @@
 #[cfg(feature = "cli")]
 pub mod app;
 pub mod controller;
+pub mod estimator;
 pub mod log;
 
 /// The exported ONNX policy drives the controller directly (its `run` does not allocate).
