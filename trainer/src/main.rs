@@ -195,20 +195,26 @@ fn main() -> Result<()> {
 /// `cargo xtask demo` then drives in the runtime's simulated loop and replays.
 fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
     let reference = out.join("reference.ref");
-    if task::TaskSpec::bundled(task).is_none() {
+    let Some(spec) = task::TaskSpec::bundled(task) else {
         println!("tracc demo: the {task} scene has no task spec; the pipeline is skipped");
         return Ok(());
-    }
-    if !reference.is_file() {
-        println!("tracc demo: no retargeted reference; the pipeline is skipped");
-        return Ok(());
-    }
-    println!(
-        "\ntracc demo: the pipeline on {} ({budget} of the small budget)",
-        reference.display()
-    );
+    };
+    // The retargeted clip when it fits the spec's window, else the task's synthetic attempt
+    // (the BVH clip used without ../shared may be shorter than the window).
+    let fits = reference.is_file()
+        && motion::Reference::load(&reference)
+            .is_ok_and(|r| spec.validate_for_clip(r.duration_s()).is_ok());
+    let input = if fits {
+        reference.display().to_string()
+    } else {
+        println!(
+            "tracc demo: no retargeted reference that fits the {task} spec's window; the pipeline runs on the synthetic attempt"
+        );
+        "synthetic".to_string()
+    };
+    println!("\ntracc demo: the pipeline on {input} ({budget} of the small budget)");
     pipeline::run(&pipeline::PipelineArgs {
-        input: reference.display().to_string(),
+        input,
         spec: task.name().into(),
         preset: trainer::train::Preset::Small,
         out: out.join("pipeline"),

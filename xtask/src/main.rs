@@ -284,7 +284,10 @@ const PEER_REQUIREMENTS: &[&str] = &[
 /// starts first), judge the run from its log, and replay the log bit for bit.
 fn demo_runtime(root: &Path, task: &str) -> Result<()> {
     let out = root.join("out/demo");
-    let (policy, reference) = (out.join("pipeline/unified.onnx"), out.join("reference.ref"));
+    let (policy, reference) = (
+        out.join("pipeline/unified.onnx"),
+        out.join("pipeline/reference.ref"),
+    );
     if !policy.is_file() || !reference.is_file() {
         println!(
             "xtask demo: no exported policy (the pipeline did not run); the runtime step is skipped"
