@@ -245,18 +245,12 @@ fn demo_retarget(task: Task, out: &std::path::Path) -> Result<()> {
         return Ok(());
     };
     println!("tracc demo: retargeting {} to the G1", input.display());
-    retarget::run(&retarget::Args {
+    retarget::run(&retarget::Args::new(
         input,
         task,
-        output: out.join("reference.ref"),
-        report: Some(out.join("reference.json")),
-        fps: 30.0,
-        align: None,
-        task_file: None,
-        bvh_scale: None,
-        floor: None,
-        no_figures: false,
-    })?;
+        out.join("reference.ref"),
+        Some(out.join("reference.json")),
+    ))?;
     println!();
     Ok(())
 }

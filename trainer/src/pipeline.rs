@@ -157,18 +157,12 @@ fn make_reference(a: &PipelineArgs, spec: &task::TaskSpec, path: &Path) -> Resul
     } else if ext == "ref" {
         train::read_reference(input)?.save(path)?;
     } else {
-        crate::retarget::run(&crate::retarget::Args {
-            input: input.to_path_buf(),
+        crate::retarget::run(&crate::retarget::Args::new(
+            input.to_path_buf(),
             task,
-            output: path.to_path_buf(),
-            report: Some(path.with_extension("json")),
-            fps: 30.0,
-            align: None,
-            task_file: None,
-            bvh_scale: None,
-            floor: None,
-            no_figures: false,
-        })?;
+            path.to_path_buf(),
+            Some(path.with_extension("json")),
+        ))?;
     }
     Ok(())
 }

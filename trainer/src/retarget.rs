@@ -56,6 +56,25 @@ pub struct Args {
     pub no_figures: bool,
 }
 
+impl Args {
+    /// Retarget `input` into `task`'s scene, writing `output` and, if given, the report (and
+    /// its pictures beside it); every other option at its command-line default.
+    pub fn new(input: PathBuf, task: Task, output: PathBuf, report: Option<PathBuf>) -> Args {
+        Args {
+            input,
+            task,
+            output,
+            report,
+            fps: 30.0,
+            align: None,
+            task_file: None,
+            bvh_scale: None,
+            floor: None,
+            no_figures: false,
+        }
+    }
+}
+
 /// How the floor height is found.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Floor {

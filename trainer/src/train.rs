@@ -1484,9 +1484,10 @@ mod tests {
         let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
     }
 
-    #[test]
-    fn the_unified_stage_resumes_exactly_after_a_kill_and_logs_every_task_term() {
-        let dir = std::env::temp_dir().join(format!("tracc-train-{}-unified", std::process::id()));
+    /// A tiny box-jump `stage` with the bundled spec on a 3 s synthetic crouch in a fresh
+    /// temporary folder: (folder, spec, config).
+    fn box_jump_stage(name: &str, stage: Stage) -> (PathBuf, task::TaskSpec, TrainConfig) {
+        let dir = std::env::temp_dir().join(format!("tracc-train-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let reference = dir.join("crouch.ref");
@@ -1495,8 +1496,14 @@ mod tests {
             .save(&reference)
             .unwrap();
         let spec = task::TaskSpec::bundled(Task::BoxJump).unwrap();
-        let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Unified, Task::BoxJump, &reference)
+        let cfg = TrainConfig::preset(Preset::Tiny, stage, Task::BoxJump, &reference)
             .with_spec(spec.clone());
+        (dir, spec, cfg)
+    }
+
+    #[test]
+    fn the_unified_stage_resumes_exactly_after_a_kill_and_logs_every_task_term() {
+        let (dir, spec, mut cfg) = box_jump_stage("unified", Stage::Unified);
         cfg.tracking.after_release_s = 0.4;
         cfg.threads = 2;
         cfg.torch_threads = 1;
@@ -1536,18 +1543,7 @@ mod tests {
 
     #[test]
     fn a_state_pool_stage_saves_its_pool_and_resumes_exactly() {
-        let dir = std::env::temp_dir().join(format!("tracc-train-{}-pool", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let reference = dir.join("crouch.ref");
-        motion::synthetic::crouch(3.0, 0.1, 30.0)
-            .unwrap()
-            .save(&reference)
-            .unwrap();
-        let spec = task::TaskSpec::bundled(Task::BoxJump).unwrap();
-        let mut cfg =
-            TrainConfig::preset(Preset::Tiny, Stage::Completion, Task::BoxJump, &reference)
-                .with_spec(spec);
+        let (dir, _, mut cfg) = box_jump_stage("pool", Stage::Completion);
         cfg.tracking.release = crate::env::ReleaseTime::Fixed { tau_s: 0.5 };
         cfg.tracking.after_release_s = 0.3;
         cfg.tracking.reset = ResetMode::StatePool;
