@@ -10,13 +10,17 @@
 //! - [`unitree`]: Unitree's CRC32 over the C layout of `LowCmd_` / `LowState_` (golden vectors);
 //! - backends in modules behind features: `sim` (feature `sim`: the MuJoCo world in-process,
 //!   the motor PD at 240 Hz) and `shm` (feature `shm`: another process over iceoryx2 shared
-//!   memory, zero-copy `repr(C)` payloads).
+//!   memory, zero-copy `repr(C)` payloads) and `dds` (feature `dds`: the robot's own DDS
+//!   messages over rustdds, for the bridge process between the robot and the shared-memory
+//!   link).
 //!
 //! [`conformance`] is the one test suite every backend must pass.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 
 pub mod conformance;
+#[cfg(feature = "dds")]
+pub mod dds;
 #[cfg(feature = "shm")]
 pub mod shm;
 #[cfg(feature = "sim")]
@@ -68,6 +72,13 @@ pub struct MotorState {
     pub dq_rad_s: f32,
     /// Estimated joint torque, N·m.
     pub tau_est_nm: f32,
+    /// Casing (housing) temperature, °C (`MotorState_.temperature[0]`; 0 where the backend
+    /// has no thermal model).
+    pub temp_casing_c: i16,
+    /// Winding temperature, °C (`MotorState_.temperature[1]`).
+    pub temp_winding_c: i16,
+    /// The drive's error word (`MotorState_.motorstate`; nonzero: an error).
+    pub error_code: u32,
 }
 
 /// The pelvis IMU.
@@ -98,6 +109,25 @@ pub struct BaseEstimate {
     pub valid: u32,
 }
 
+/// What the robot reports about itself beyond the joints and the IMU: what start-up and safety
+/// need (the operator's remote, the message's robot type, the robot's own clock).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend))]
+#[repr(C)]
+pub struct RobotStatus {
+    /// The robot's own tick (`LowState_.tick`, ms on the G1; 0 from simulated backends).
+    pub robot_tick: u32,
+    /// The wireless remote's button bits (`wireless_remote` bytes 2–3, [`unitree::button`]).
+    pub remote_buttons: u16,
+    /// `LowState_.mode_machine`: the robot type every command must carry back.
+    pub mode_machine: u8,
+    /// 1 if this status came from the robot (or a simulated robot speaking its messages), 0
+    /// from a backend without one (the in-process simulation): the remote and the temperatures
+    /// are then not measured.
+    pub reported: u8,
+}
+
 /// The robot's low-level state for one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -114,6 +144,8 @@ pub struct LowState {
     pub imu: ImuState,
     /// Base estimate.
     pub base: BaseEstimate,
+    /// Remote, robot type and the robot's tick.
+    pub robot: RobotStatus,
 }
 
 /// Task observations from the robot side (perception on a robot, the world in simulation):
@@ -239,9 +271,13 @@ mod tests {
 
     #[test]
     fn layouts_are_fixed() {
-        assert_eq!(core::mem::size_of::<MotorState>(), 12);
+        assert_eq!(core::mem::size_of::<MotorState>(), 20);
         assert_eq!(core::mem::size_of::<MotorCommand>(), 20);
-        assert_eq!(core::mem::size_of::<LowState>(), 8 + 8 + 29 * 12 + 40 + 28);
+        assert_eq!(core::mem::size_of::<RobotStatus>(), 8);
+        assert_eq!(
+            core::mem::size_of::<LowState>(),
+            8 + 8 + 29 * 20 + 40 + 28 + 8
+        );
         assert_eq!(core::mem::size_of::<LowCommand>(), 8 + 4 + 29 * 20);
         assert_eq!(core::mem::align_of::<LowState>(), 8);
     }

@@ -104,7 +104,16 @@ impl RobotLink {
             o.q_rad = s.q;
             o.dq_rad_s = s.dq;
             o.tau_est_nm = s.tau_est;
+            o.temp_casing_c = s.temperature[0];
+            o.temp_winding_c = s.temperature[1];
+            o.error_code = s.motorstate;
         }
+        out.robot = crate::RobotStatus {
+            robot_tick: m.tick,
+            remote_buttons: remote_buttons(&m.wireless_remote),
+            mode_machine: m.mode_machine,
+            reported: 1,
+        };
         out.imu.quat_wxyz = m.imu_state.quaternion;
         out.imu.gyro_rad_s = m.imu_state.gyroscope;
         out.imu.acc_m_s2 = m.imu_state.accelerometer;
@@ -394,6 +403,24 @@ mod tests {
         assert_eq!(
             (state.tick, state.stamp_ns, state.base.valid),
             (123_456, 7, 0)
+        );
+        // What safety needs: temperatures, error words, the remote, the robot type and tick.
+        assert_eq!(
+            (
+                state.motors[3].temp_casing_c,
+                state.motors[3].temp_winding_c
+            ),
+            (30, 35)
+        );
+        assert_eq!(state.motors[3].error_code, 0);
+        assert_eq!(
+            state.robot,
+            crate::RobotStatus {
+                robot_tick: 123_456,
+                remote_buttons: button::START,
+                mode_machine: 6,
+                reported: 1,
+            }
         );
         link.command(&cmd, &mut out).unwrap();
         let sent = LowCmdMsg::decode_cdr(&out).unwrap();
@@ -893,6 +920,77 @@ impl LowCmdMsg {
                 reserve: 0,
             };
         }
+        m.seal();
+        m
+    }
+}
+
+impl LowCmdMsg {
+    /// The command the motor slots carry (the first 29 slots, motor order), answering state
+    /// `tick`: what a simulated robot applies. A slot with `mode` 0 is unpowered, so the
+    /// command is [`Mode::Disabled`] unless every used slot is enabled.
+    pub fn to_command(&self, tick: u64) -> LowCommand {
+        let enabled = self.motor_cmd[..g1_model::NUM_JOINTS]
+            .iter()
+            .all(|m| m.mode == 1);
+        LowCommand {
+            tick,
+            mode: if enabled {
+                Mode::Enabled
+            } else {
+                Mode::Disabled
+            },
+            motors: core::array::from_fn(|i| {
+                let m = &self.motor_cmd[i];
+                crate::MotorCommand {
+                    q_target_rad: m.q,
+                    dq_target_rad_s: m.dq,
+                    kp: m.kp,
+                    kd: m.kd,
+                    tau_ff_nm: m.tau,
+                }
+            }),
+        }
+    }
+}
+
+impl LowStateMsg {
+    /// A state as the robot publishes it, sealed: joints, IMU (roll/pitch/yaw from the
+    /// quaternion), temperatures and error words from `s`, the robot type and tick, and the
+    /// remote's button bits (bytes 2–3 of `wireless_remote`).
+    pub fn from_state(s: &crate::LowState, mode_machine: u8, tick: u32, buttons: u16) -> Self {
+        let mut m = LowStateMsg {
+            version: [1, 0],
+            mode_machine,
+            tick,
+            ..LowStateMsg::default()
+        };
+        let [w, x, y, z] = s.imu.quat_wxyz;
+        let roll = libm::atan2f(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y));
+        let pitch = libm::asinf((2.0 * (w * y - z * x)).clamp(-1.0, 1.0));
+        let yaw = libm::atan2f(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z));
+        m.imu_state = ImuStateMsg {
+            quaternion: s.imu.quat_wxyz,
+            gyroscope: s.imu.gyro_rad_s,
+            accelerometer: s.imu.acc_m_s2,
+            rpy: [roll, pitch, yaw],
+            temperature: 40,
+        };
+        for (o, j) in m.motor_state.iter_mut().zip(&s.motors) {
+            *o = MotorStateMsg {
+                mode: 1,
+                q: j.q_rad,
+                dq: j.dq_rad_s,
+                tau_est: j.tau_est_nm,
+                temperature: [j.temp_casing_c, j.temp_winding_c],
+                vol: 48.0,
+                motorstate: j.error_code,
+                ..MotorStateMsg::default()
+            };
+        }
+        let b = buttons.to_le_bytes();
+        m.wireless_remote[2] = b[0];
+        m.wireless_remote[3] = b[1];
         m.seal();
         m
     }

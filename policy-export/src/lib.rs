@@ -22,7 +22,7 @@ pub mod onnx;
 pub use checkpoint::Checkpoint;
 pub use config::PolicyConfig;
 pub use load::{OnnxPolicy, SessionOptions};
-pub use meta::PolicyMetadata;
+pub use meta::{NEED_LIN_VEL, NEED_PELVIS_POSITION, PolicyMetadata};
 
 /// Input name of the exported graph: the raw observation, `[1, obs_dim]`, f32.
 pub const INPUT_NAME: &str = "obs";

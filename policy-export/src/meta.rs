@@ -47,6 +47,23 @@ pub struct PolicyMetadata {
     pub ponr_window_s: Option<(f64, f64)>,
     /// Measured τ*, s.
     pub tau_star_s: Option<f64>,
+    /// What the observation needs that a robot does not measure ([`NEED_PELVIS_POSITION`],
+    /// [`NEED_LIN_VEL`]): the runtime refuses a backend that cannot supply them (a real G1
+    /// supplies them only from a state estimator). Key `tracc.needs`; files without it need
+    /// what their layout holds.
+    pub needs: Vec<String>,
+}
+
+/// The observation holds the pelvis position in the world.
+pub const NEED_PELVIS_POSITION: &str = "pelvis_in_world_m";
+/// The observation holds the pelvis linear velocity.
+pub const NEED_LIN_VEL: &str = "lin_vel_in_world_m_s";
+
+/// What a layout's observation needs beyond the joints and the IMU: this build's proprio block
+/// always holds the pelvis position and linear velocity (the reference block is relative to
+/// them too).
+pub fn needs_of(_layout: &Layout) -> Vec<String> {
+    vec![NEED_PELVIS_POSITION.into(), NEED_LIN_VEL.into()]
 }
 
 /// How a file's metadata differs from what this build expects.
@@ -106,6 +123,7 @@ impl PolicyMetadata {
             tilt_rule: TiltRule::for_task(task),
             ponr_window_s,
             tau_star_s,
+            needs: needs_of(&layout),
         }
     }
 
@@ -132,6 +150,7 @@ impl PolicyMetadata {
         if let Some(t) = self.tau_star_s {
             v.push(("tracc.tau_star_s", t.to_string()));
         }
+        v.push(("tracc.needs", self.needs.join(",")));
         v.into_iter().map(|(k, v)| (k.to_string(), v)).collect()
     }
 
@@ -195,6 +214,19 @@ impl PolicyMetadata {
                 None => None,
                 Some(v) => Some(v.parse().map_err(|_| bad("tracc.tau_star_s", &v))?),
             },
+            needs: match get("tracc.needs") {
+                Some(v) => v
+                    .split(',')
+                    .filter(|x| !x.is_empty())
+                    .map(str::to_string)
+                    .collect(),
+                None => {
+                    let task: Task = req("tracc.task")?
+                        .parse()
+                        .map_err(|_| bad("tracc.task", "unknown task"))?;
+                    needs_of(&Layout::new(task))
+                }
+            },
         })
     }
 
@@ -234,6 +266,7 @@ impl PolicyMetadata {
         }
         let expected = PolicyMetadata {
             tilt_rule: self.tilt_rule,
+            needs: self.needs.clone(),
             ..PolicyMetadata::for_task(task, self.ponr_window_s, self.tau_star_s)
         };
         if self.layout != expected.layout {

@@ -728,6 +728,18 @@ pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>
         .parse()
         .map_err(|e| anyhow!("{}: {e}", log_path.display()))?;
     let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
+    if meta.backend.as_str() == "g1" {
+        return crate::deploy_run::replay(
+            &bytes,
+            log_path,
+            &mut policy,
+            reference.as_ref(),
+            task,
+            meta.tau_s,
+            start,
+            version,
+        );
+    }
     let sampling = ReferenceSampling::of_log_version(version);
     let mut ctl = Controller::new(controller_config(
         task,
@@ -963,7 +975,7 @@ pub fn evaluate_log(
             t_s: r.tick as f64 * meta.control_dt_s,
             reason: format!("{reason:?}"),
         }),
-        Safety::Running => None,
+        Safety::Running | Safety::Passive | Safety::Ramp | Safety::Hold => None,
     });
     let survived = match (&damping, verdict.fallen) {
         (Some(_), _) | (None, Some(true)) => Some(false),

@@ -7,6 +7,9 @@
 //! - Round trip: a robot thread publishes a state slot, the controller thread answers with a
 //!   command slot, both over iceoryx2 blackboards, both spinning (a benchmark may use both cores).
 //!   The peer is an unbuffered `std::sync::mpsc` channel pair between the same two threads.
+//! - DDS: the same exchange as the robot's messages over rustdds on loopback (the deploy
+//!   transport between the robot and the bridge process), measured at the robot and at the
+//!   bridge's endpoint.
 //! - Jitter: the whole loop (read, tick, write to the simulator) paced at 30 Hz with absolute
 //!   deadlines and `thread::sleep`, for `seconds`; the period error of every tick.
 
@@ -158,6 +161,78 @@ fn round_trips(n: usize) -> Result<(Vec<u64>, Vec<u64>)> {
     Ok((shm, chan))
 }
 
+/// DDS on loopback, the deploy transport: a robot thread publishes `LowState_` (rustdds,
+/// best effort) and waits for the `LowCmd_` that answers it (reliable, keep-last 1); the
+/// controller thread is the bridge's DDS endpoint ([`hal::dds::DdsHal`]: decode, CRC, then
+/// encode, CRC, send a damping command). Returns the robot-side round trips and, on the
+/// controller side, state received → command sent. A state lost on the way (best effort) is
+/// republished after 50 ms and that exchange is not counted.
+fn dds_round_trips(n: usize) -> Result<(Vec<u64>, Vec<u64>, u64)> {
+    use hal::dds::{DdsHal, RobotSide};
+    use hal::unitree::LowStateMsg;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let lo = std::net::Ipv4Addr::LOCALHOST;
+    let done = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&done);
+    let ctl = std::thread::spawn(move || -> Result<Vec<u64>> {
+        let mut hal = DdsHal::open(lo, Duration::from_millis(200))
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .lockstep(Duration::from_millis(20));
+        let mut state = LowState::default();
+        let mut spans = Vec::with_capacity(n + 100);
+        while !flag.load(Ordering::Relaxed) {
+            if hal.read(&mut state).is_ok() {
+                let t = Instant::now();
+                hal.write(&LowCommand::damping(state.tick, 8.0))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                spans.push(t.elapsed().as_nanos() as u64);
+            }
+        }
+        Ok(spans)
+    });
+    let mut robot = RobotSide::open(lo).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut rtt = Vec::with_capacity(n);
+    let mut lost = 0u64;
+    let mut k: u32 = 0;
+    // Discovery, then warm-up exchanges.
+    let started = Instant::now();
+    while rtt.len() < n + 100 && started.elapsed() < Duration::from_secs(120) {
+        k += 1;
+        let mut state = LowState::default();
+        state.imu.quat_wxyz = [1.0, 0.0, 0.0, 0.0];
+        let msg = LowStateMsg::from_state(&state, 5, k, 0);
+        let t = Instant::now();
+        robot
+            .publish_state(&msg)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let answered = loop {
+            if !robot.commands().is_empty() {
+                break true;
+            }
+            if t.elapsed() > Duration::from_millis(50) {
+                break false;
+            }
+            std::hint::spin_loop();
+        };
+        if answered {
+            rtt.push(t.elapsed().as_nanos() as u64);
+        } else if !rtt.is_empty() {
+            lost += 1;
+        }
+    }
+    done.store(true, Ordering::Relaxed);
+    let mut spans = ctl
+        .join()
+        .map_err(|_| anyhow::anyhow!("controller thread panicked"))??;
+    if rtt.len() <= 100 {
+        anyhow::bail!("DDS on loopback: no exchange completed (discovery failed?)");
+    }
+    let rtt = rtt.split_off(100);
+    let spans = spans.split_off(spans.len().min(100));
+    Ok((rtt, spans, lost))
+}
+
 /// Run the benchmark and print the tables.
 pub fn run(seconds: f64) -> Result<()> {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
@@ -183,6 +258,10 @@ pub fn run(seconds: f64) -> Result<()> {
     let (shm, chan) = round_trips(10_000)?;
     let (s50, s99, smax) = stats_us(shm);
     let (m50, m99, mmax) = stats_us(chan);
+    let (dds, dds_ctl, dds_lost) = dds_round_trips(2_000)?;
+    let dds_n = dds.len();
+    let (d50, d99, dmax) = stats_us(dds);
+    let (e50, e99, emax) = stats_us(dds_ctl);
 
     // 30 Hz loop with absolute deadlines.
     let period = Duration::from_secs_f64(g1_model::CONTROL_DT_S);
@@ -216,6 +295,12 @@ pub fn run(seconds: f64) -> Result<()> {
     );
     println!(
         "| std::sync::mpsc channel round trip (peer), 10,000 | {m50:.2} | {m99:.2} | {mmax:.1} |"
+    );
+    println!(
+        "| DDS loopback LowState_→LowCmd_ round trip (rustdds, CRC both ways), {dds_n} ({dds_lost} states lost) | {d50:.1} | {d99:.1} | {dmax:.1} |"
+    );
+    println!(
+        "| DDS bridge endpoint: state received → command sent (encode, CRC, write) | {e50:.1} | {e99:.1} | {emax:.1} |"
     );
     println!(
         "| 30 Hz loop: wake-up lateness vs deadline, {ticks} ticks ({seconds} s) | {j50:.1} | {j99:.1} | {jmax:.1} |"

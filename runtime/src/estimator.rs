@@ -115,6 +115,24 @@ impl BaseEstimator {
         }
     }
 
+    /// Start where the robot stands now, as the deploy runtime does before enable: the pelvis
+    /// over the world's `xy_m`, at the height that puts the lower foot where the default
+    /// standing pose's feet are on flat ground (the world is anchored on the floor under the
+    /// robot), at rest.
+    pub fn standing(
+        cfg: EstimatorConfig,
+        xy_m: [f64; 2],
+        quat_wxyz: &[f64; 4],
+        q_rad: &[f64; NUM_JOINTS],
+    ) -> BaseEstimator {
+        let key = &g1_model::pose::DEFAULT_STANDING;
+        let stand = feet_in_world(&key.pelvis_in_world_m, &key.pelvis_quat_wxyz, &key.q_rad);
+        let floor_z = stand[0][2].min(stand[1][2]);
+        let rel = feet_relative(quat_wxyz, q_rad);
+        let z = floor_z - rel[0][2].min(rel[1][2]);
+        BaseEstimator::new(cfg, [xy_m[0], xy_m[1], z], quat_wxyz, q_rad)
+    }
+
     /// One control period of `dt_s`: IMU orientation (wxyz) and specific force (body frame,
     /// m/s²), joint angles (motor order).
     pub fn update(
@@ -286,5 +304,24 @@ mod tests {
         }
         let v = e.state().lin_vel_in_world_m_s[0];
         assert!(v > 0.7 && v <= 1.0 + 1e-9, "{v}");
+    }
+}
+
+#[cfg(test)]
+mod standing_tests {
+    use super::*;
+
+    #[test]
+    fn a_standing_start_puts_the_pelvis_at_the_standing_height() {
+        let key = &g1_model::pose::DEFAULT_STANDING;
+        let e = BaseEstimator::standing(
+            EstimatorConfig::default(),
+            [0.5, -1.0],
+            &key.pelvis_quat_wxyz,
+            &key.q_rad,
+        );
+        let p = e.state().pelvis_in_world_m;
+        assert!((p[0] - 0.5).abs() < 1e-12 && (p[1] + 1.0).abs() < 1e-12);
+        assert!((p[2] - key.pelvis_in_world_m[2]).abs() < 1e-9, "{p:?}");
     }
 }

@@ -1,6 +1,8 @@
 //! # runtime: what runs on the robot
 //!
 //! - [`controller`]: the fixed-step tick with its safety layer (`no_std`, allocation-free);
+//! - [`deploy`]: the real robot's start-up (zero torque, ramp, hold, enable) and damping
+//!   triggers around the controller (`no_std`, allocation-free);
 //! - [`log`]: the tick log: a magic + format-version header, then one checksummed postcard
 //!   record per tick (state, observation, action, command, safety state, the backend's
 //!   task-layer report); a reader of every format version from 1 on that reports
@@ -16,8 +18,13 @@
 #[cfg(feature = "cli")]
 pub mod app;
 pub mod controller;
+pub mod deploy;
+#[cfg(feature = "cli")]
+pub mod deploy_run;
 pub mod estimator;
 pub mod log;
+#[cfg(feature = "cli")]
+pub mod robot;
 
 /// The exported ONNX policy drives the controller directly (its `run` does not allocate).
 #[cfg(feature = "onnx")]

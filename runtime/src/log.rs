@@ -13,6 +13,11 @@
 //! - 2: each record ends with the backend's task-layer report ([`TickRecord::task`], `None`
 //!   where the backend has no task layer), and the reference motion is sampled as the trainer
 //!   samples it (interpolated between frames; version 1 took the frame at or before the tick).
+//! - 3: the state grows what the robot's start-up and safety rules need (per motor: casing and
+//!   winding temperature and the error word; the robot's status: remote buttons, mode_machine,
+//!   its own tick — [`hal::RobotStatus`]), each record ends with the operator's terminal inputs
+//!   ([`TickRecord::operator`]), and [`Safety`] and [`DampingReason`] gained variants (appended,
+//!   so older records decode unchanged). Version-1 and -2 states read with those fields zero.
 //!
 //! This build writes version [`FORMAT_VERSION`] and reads every version from
 //! [`OLDEST_READABLE_VERSION`] on (version-1 records read with no task report); others are
@@ -25,7 +30,7 @@ use serde::{Deserialize, Serialize};
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"TRACCLOG";
 /// Log format version; bump on any change of the header or record layout (module docs).
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 /// The oldest format version this build still reads.
 pub const OLDEST_READABLE_VERSION: u32 = 1;
 /// Upper bound of one encoded record (postcard varints make records smaller).
@@ -50,13 +55,21 @@ pub struct LogMeta {
     pub reference_sha256: heapless::String<64>,
 }
 
-/// Safety state of the controller at a tick.
+/// Safety state of the controller at a tick. New variants are only ever appended (postcard
+/// encodes the variant index, so older logs keep decoding).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Safety {
     /// Running the policy.
     Running,
     /// Damping, with the reason it was entered (never left by itself).
     Damping(DampingReason),
+    /// Deploy start-up: zero torque until the operator starts (format 3).
+    Passive,
+    /// Deploy start-up: the timed ramp from the measured pose to the default pose (format 3).
+    Ramp,
+    /// Deploy start-up: holding the default pose until the operator enables the policy
+    /// (format 3).
+    Hold,
 }
 
 /// Why the controller entered damping.
@@ -80,6 +93,17 @@ pub enum DampingReason {
     JointVelocity(u8),
     /// The task observation given to the controller has the wrong size.
     TaskObservation,
+    /// The operator pressed an e-stop button on the wireless remote (Select or B; format 3).
+    RemoteEStop,
+    /// The pelvis turned faster than the deploy bound on some axis (format 3).
+    AngularVelocity,
+    /// A motor's winding is hotter than the deploy bound (motor index; format 3).
+    WindingTemperature(u8),
+    /// A motor's casing is hotter than the deploy bound (motor index; format 3).
+    CasingTemperature(u8),
+    /// The run ended (its duration, or the operator quit): the robot is left damped, never
+    /// under an active command nobody sends any more (format 3).
+    RunEnded,
 }
 
 /// Names of the events in [`TaskReport::events`]: bit `i` is the event named `EVENT_NAMES[i]`
@@ -136,14 +160,61 @@ pub struct TickRecord {
     /// The backend's task-layer report after this tick's control period (format 2; `None`
     /// from a backend without a task layer, e.g. shared memory, and in version-1 logs).
     pub task: Option<TaskReport>,
+    /// The operator's terminal inputs this tick ([`operator`] bits; format 3, 0 before): with
+    /// the state's remote buttons, what the deploy start-up reacted to (logged for replay).
+    pub operator: u8,
 }
 
-/// A version-1 record (no task report).
-#[derive(Deserialize)]
+/// Bits of [`TickRecord::operator`]: the operator's terminal (keyboard) inputs.
+pub mod operator {
+    /// Start: leave zero torque, ramp to the default pose.
+    pub const START: u8 = 1 << 0;
+    /// Enable the policy (from the hold).
+    pub const ENABLE: u8 = 1 << 1;
+}
+
+/// A motor's state as formats 1 and 2 logged it (no temperatures, no error word).
+#[derive(Serialize, Deserialize)]
+struct MotorStateV2 {
+    q_rad: f32,
+    dq_rad_s: f32,
+    tau_est_nm: f32,
+}
+
+/// The state as formats 1 and 2 logged it (no robot status).
+#[derive(Serialize, Deserialize)]
+struct LowStateV2 {
+    tick: u64,
+    stamp_ns: u64,
+    motors: [MotorStateV2; g1_model::NUM_JOINTS],
+    imu: hal::ImuState,
+    base: hal::BaseEstimate,
+}
+
+impl From<LowStateV2> for LowState {
+    fn from(s: LowStateV2) -> LowState {
+        let mut out = LowState {
+            tick: s.tick,
+            stamp_ns: s.stamp_ns,
+            imu: s.imu,
+            base: s.base,
+            ..Default::default()
+        };
+        for (o, m) in out.motors.iter_mut().zip(&s.motors) {
+            o.q_rad = m.q_rad;
+            o.dq_rad_s = m.dq_rad_s;
+            o.tau_est_nm = m.tau_est_nm;
+        }
+        out
+    }
+}
+
+/// A version-1 record (no task report) and, with `task`, a version-2 record.
+#[derive(Serialize, Deserialize)]
 struct TickRecordV1 {
     tick: u64,
     t_ns: u64,
-    state: Option<LowState>,
+    state: Option<LowStateV2>,
     estop: bool,
     obs: heapless::Vec<f32, MAX_OBS_DIM>,
     action: [f32; ACTION_DIM],
@@ -151,18 +222,52 @@ struct TickRecordV1 {
     safety: Safety,
 }
 
+/// A version-2 record (postcard has no `flatten`: the fields are spelled out).
+#[derive(Serialize, Deserialize)]
+struct TickRecordV2 {
+    tick: u64,
+    t_ns: u64,
+    state: Option<LowStateV2>,
+    estop: bool,
+    obs: heapless::Vec<f32, MAX_OBS_DIM>,
+    action: [f32; ACTION_DIM],
+    command: LowCommand,
+    safety: Safety,
+    task: Option<TaskReport>,
+}
+
 impl From<TickRecordV1> for TickRecord {
     fn from(r: TickRecordV1) -> TickRecord {
         TickRecord {
             tick: r.tick,
             t_ns: r.t_ns,
-            state: r.state,
+            state: r.state.map(LowState::from),
             estop: r.estop,
             obs: r.obs,
             action: r.action,
             command: r.command,
             safety: r.safety,
             task: None,
+            operator: 0,
+        }
+    }
+}
+
+impl From<TickRecordV2> for TickRecord {
+    fn from(r: TickRecordV2) -> TickRecord {
+        let task = r.task;
+        TickRecord {
+            task,
+            ..TickRecord::from(TickRecordV1 {
+                tick: r.tick,
+                t_ns: r.t_ns,
+                state: r.state,
+                estop: r.estop,
+                obs: r.obs,
+                action: r.action,
+                command: r.command,
+                safety: r.safety,
+            })
         }
     }
 }
@@ -182,6 +287,7 @@ impl Default for TickRecord {
             command: LowCommand::default(),
             safety: Safety::Running,
             task: None,
+            operator: 0,
         }
     }
 }
@@ -363,10 +469,10 @@ impl Iterator for Records<'_> {
         if c != crc(body) {
             return fail(self, LogError::Corrupt { record, offset });
         }
-        let decoded = if self.version == 1 {
-            postcard::from_bytes::<TickRecordV1>(body).map(TickRecord::from)
-        } else {
-            postcard::from_bytes(body)
+        let decoded = match self.version {
+            1 => postcard::from_bytes::<TickRecordV1>(body).map(TickRecord::from),
+            2 => postcard::from_bytes::<TickRecordV2>(body).map(TickRecord::from),
+            _ => postcard::from_bytes(body),
         };
         match decoded {
             Ok(rec) => {
@@ -476,6 +582,7 @@ mod tests {
                 events: tick as u8,
                 ..TaskReport::default()
             }),
+            operator: 0,
         }
     }
 
@@ -491,7 +598,7 @@ mod tests {
     fn golden_header_bytes() {
         let mut buf = [0u8; 256];
         let n = encode_header(&meta(), &mut buf).unwrap();
-        assert_eq!(&buf[..12], b"TRACCLOG\x02\x00\x00\x00");
+        assert_eq!(&buf[..12], b"TRACCLOG\x03\x00\x00\x00");
         let len = u32::from_le_bytes([buf[12], buf[13], buf[14], buf[15]]) as usize;
         assert_eq!(n, 20 + len);
         // task (len 8 + "football"), sha (len 64 + hex), τ as f64 LE, dt, backend (len 3 + "sim").
@@ -545,7 +652,7 @@ mod tests {
             })
         );
         assert_eq!(decode_header(b"NOTALOG!xxxx"), Err(LogError::BadMagic));
-        for version in [0u8, 3] {
+        for version in [0u8, 4] {
             let mut other = log(1);
             other[8] = version;
             let e = decode_header(&other).unwrap_err();
@@ -557,7 +664,7 @@ mod tests {
             );
             assert!(
                 e.to_string().contains(&format!(
-                    "version {version}: this build reads versions 1 to 2"
+                    "version {version}: this build reads versions 1 to 3"
                 )),
                 "{e}"
             );
@@ -579,28 +686,103 @@ mod tests {
         let n = encode_record(&rec, &mut buf).unwrap();
         let back: Vec<_> = records(&buf[..n], 0).collect::<Result<_, _>>().unwrap();
         assert_eq!(back, vec![rec.clone()]);
-        // A version-1 log: the same header bytes with version 1, records without the task
-        // report (postcard writes `None` as one trailing 0 byte: drop it, re-frame the record).
-        let mut v1 = log(0);
-        v1[8] = 1;
-        let (_, start, version) = decode_header_versioned(&v1).unwrap();
-        assert_eq!(version, 1);
+        // Version-1 and -2 logs: the same header with the old version, records in the old
+        // layouts (the state without temperatures, error words and robot status; no operator
+        // inputs; version 1 without the task report) read as records with those fields zero.
         let mut old = record(7, 1.75);
-        old.task = None;
-        let n = encode_record(&old, &mut buf).unwrap();
-        let body = &buf[4..n - 5];
-        assert_eq!(buf[n - 5], 0, "None is one 0 byte at the end");
-        v1.extend_from_slice(&(body.len() as u32).to_le_bytes());
-        v1.extend_from_slice(body);
-        v1.extend_from_slice(&crc32fast::hash(body).to_le_bytes());
-        let got: Vec<_> = records(&v1, start).collect::<Result<_, _>>().unwrap();
-        assert_eq!(got, vec![old]);
-        // Read as this build's version, the same bytes are corrupt (no trailing field).
-        let strict: Vec<_> = records_of_version(&v1, start, FORMAT_VERSION).collect();
-        assert!(matches!(
-            strict[0],
-            Err(LogError::Corrupt { record: 0, .. })
-        ));
+        old.task = Some(TaskReport {
+            t_s: 0.25,
+            ..Default::default()
+        });
+        for version in [1u8, 2] {
+            let mut bytes = log(0);
+            bytes[8] = version;
+            let (_, start, v) = decode_header_versioned(&bytes).unwrap();
+            assert_eq!(v, u32::from(version));
+            let body = legacy_body(&old, version);
+            bytes.extend_from_slice(&(body.len() as u32).to_le_bytes());
+            bytes.extend_from_slice(&body);
+            bytes.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
+            let got: Vec<_> = records(&bytes, start).collect::<Result<_, _>>().unwrap();
+            let mut want = old.clone();
+            if version == 1 {
+                want.task = None;
+            }
+            assert_eq!(got, vec![want], "version {version}");
+            // Read as this build's version, the same bytes are corrupt.
+            let strict: Vec<_> = records_of_version(&bytes, start, FORMAT_VERSION).collect();
+            assert!(matches!(
+                strict[0],
+                Err(LogError::Corrupt { record: 0, .. })
+            ));
+        }
+    }
+
+    /// `rec` encoded as format `version` (1 or 2) wrote it.
+    fn legacy_body(rec: &TickRecord, version: u8) -> Vec<u8> {
+        let state = rec.state.map(|s| LowStateV2 {
+            tick: s.tick,
+            stamp_ns: s.stamp_ns,
+            motors: s.motors.map(|m| MotorStateV2 {
+                q_rad: m.q_rad,
+                dq_rad_s: m.dq_rad_s,
+                tau_est_nm: m.tau_est_nm,
+            }),
+            imu: s.imu,
+            base: s.base,
+        });
+        if version == 1 {
+            postcard::to_allocvec(&TickRecordV1 {
+                tick: rec.tick,
+                t_ns: rec.t_ns,
+                state,
+                estop: rec.estop,
+                obs: rec.obs.clone(),
+                action: rec.action,
+                command: rec.command,
+                safety: rec.safety,
+            })
+            .unwrap()
+        } else {
+            postcard::to_allocvec(&TickRecordV2 {
+                tick: rec.tick,
+                t_ns: rec.t_ns,
+                state,
+                estop: rec.estop,
+                obs: rec.obs.clone(),
+                action: rec.action,
+                command: rec.command,
+                safety: rec.safety,
+                task: rec.task,
+            })
+            .unwrap()
+        }
+    }
+
+    #[test]
+    fn format_3_records_carry_the_robot_status_and_the_operator() {
+        let mut rec = record(9, 0.5);
+        if let Some(s) = rec.state.as_mut() {
+            s.motors[5].temp_winding_c = 121;
+            s.motors[5].temp_casing_c = 60;
+            s.motors[5].error_code = 0x10;
+            s.robot = hal::RobotStatus {
+                robot_tick: 123_456,
+                remote_buttons: hal::unitree::button::A,
+                mode_machine: 6,
+                reported: 1,
+            };
+        }
+        rec.operator = operator::START | operator::ENABLE;
+        rec.safety = Safety::Damping(DampingReason::WindingTemperature(5));
+        let mut buf = [0u8; MAX_RECORD_BYTES];
+        let n = encode_record(&rec, &mut buf).unwrap();
+        let back: Vec<_> = records(&buf[..n], 0).collect::<Result<_, _>>().unwrap();
+        assert_eq!(back, vec![rec]);
+        // Appended variants keep the old indices: `Damping(Tilt)` is encoded as before.
+        let mut b = [0u8; 8];
+        let old = postcard::to_slice(&Safety::Damping(DampingReason::Tilt), &mut b).unwrap();
+        assert_eq!(old, &[1, 3]);
     }
 
     proptest! {

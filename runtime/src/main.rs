@@ -47,6 +47,17 @@ enum Backend {
     Sim,
     /// Shared memory to a sim server or robot bridge (iceoryx2).
     Shm,
+    /// A Unitree G1 over its DDS messages (through a `runtime bridge` child process), under the
+    /// robot's start-up and safety rules, the base estimated.
+    G1,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum Transport {
+    /// iceoryx2 shared memory (lockstep or real time).
+    Shm,
+    /// The G1's own DDS messages on `rt/lowstate` / `rt/lowcmd`, real time.
+    Dds,
 }
 
 #[derive(clap::Args)]
@@ -95,6 +106,24 @@ struct RunArgs {
     /// runs in lockstep on the tick clock.
     #[arg(long)]
     realtime: bool,
+    /// `--backend g1`: the robot-facing network interface (name or IPv4; `lo` for the DDS
+    /// simulated G1 on this machine).
+    #[arg(long, default_value = "lo")]
+    network_interface: String,
+    /// `--backend g1`: use a bridge already running on `--link` instead of starting one.
+    #[arg(long)]
+    no_bridge: bool,
+    /// `--backend g1`: do not estimate the base (a policy that observes pelvis position or
+    /// velocity is then refused).
+    #[arg(long)]
+    no_estimator: bool,
+    /// `--backend g1`: read the operator's keys from standard input (`s` start, `e` enable,
+    /// `q` e-stop); Ctrl-C e-stops too.
+    #[arg(long)]
+    keyboard: bool,
+    /// `--backend g1`: damp and exit if the policy is not enabled within this, s.
+    #[arg(long, default_value_t = 120.0)]
+    max_wait: f64,
 }
 
 #[derive(Subcommand)]
@@ -117,6 +146,50 @@ enum Cmd {
         /// waiting for each command (lockstep).
         #[arg(long)]
         realtime: bool,
+        /// Transport: shared memory (default) or the G1's DDS messages (real time).
+        #[arg(long, value_enum, default_value = "shm")]
+        transport: Transport,
+        /// DDS: the network interface (name or IPv4).
+        #[arg(long, default_value = "lo")]
+        network_interface: String,
+        /// DDS: the robot type reported in `mode_machine` (commands must carry it back).
+        #[arg(long, default_value_t = hal::unitree::MODE_MACHINE_G1_29DOF_REV_1_0)]
+        mode_machine: u8,
+        /// DDS: run this long, s.
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// DDS: hang the robot in a gantry until this time, s.
+        #[arg(long, default_value_t = 0.0)]
+        gantry_until: f64,
+        /// DDS: the wireless remote's script, `TIME:BUTTON[+BUTTON],…` (e.g. `1:start,4:a`).
+        #[arg(long, default_value = "")]
+        remote: String,
+        /// DDS: corrupt the CRC of every n-th state (0: never).
+        #[arg(long, default_value_t = 0)]
+        corrupt_every: u64,
+        /// DDS: inject a fault from a time on: `T:winding=MOTOR=C`, `T:casing=MOTOR=C`,
+        /// `T:silence` (repeatable).
+        #[arg(long)]
+        fault: Vec<String>,
+        /// DDS: write the run's counters here (JSON).
+        #[arg(long)]
+        stats: Option<PathBuf>,
+    },
+    /// The DDS bridge: the robot's `rt/lowstate` / `rt/lowcmd` on one side, the controller's
+    /// iceoryx2 link on the other (started by `--backend g1`).
+    Bridge {
+        /// The robot-facing network interface (name or IPv4).
+        #[arg(long, default_value = "lo")]
+        network_interface: String,
+        /// The controller's link.
+        #[arg(long, default_value = "g1")]
+        link: String,
+        /// Listen this long for another `rt/lowcmd` publisher before starting, s.
+        #[arg(long, default_value_t = 1.5)]
+        discovery: f64,
+        /// Exit when the controller sent nothing for this long, s.
+        #[arg(long, default_value_t = 2.0)]
+        idle: f64,
     },
     /// Benchmark: tick compute time, shared-memory round trip, 30 Hz loop jitter.
     Bench {
@@ -178,10 +251,75 @@ fn main() -> Result<()> {
             link,
             idle_timeout,
             realtime,
+            transport,
+            network_interface,
+            mode_machine,
+            duration,
+            gantry_until,
+            remote,
+            corrupt_every,
+            fault,
+            stats,
         }) => {
             let spec = spec_of(spec.as_deref())?;
             let (task, scene) = app::task_and_scene(task, spec.as_ref())?;
+            if transport == Transport::Dds {
+                let opts = runtime::robot::DdsSimOptions {
+                    interface: network_interface,
+                    mode_machine,
+                    duration_s: duration,
+                    gantry_until_s: gantry_until,
+                    remote: runtime::robot::RemoteScript::parse(&remote)?,
+                    corrupt_every,
+                    faults: fault
+                        .iter()
+                        .map(|f| runtime::robot::Fault::parse(f))
+                        .collect::<Result<_>>()?,
+                    stats,
+                };
+                println!(
+                    "sim-server: `{task}` as a G1 on DDS domain 0 ({}), mode_machine {mode_machine}, real time",
+                    opts.interface
+                );
+                let stop = runtime::robot::signal_flag();
+                let s = runtime::robot::dds_sim_server(
+                    &scene,
+                    &g1_sim::RobotState::at_rest(&g1_model::pose::DEFAULT_STANDING),
+                    &opts,
+                    &stop,
+                )?;
+                println!(
+                    "sim-server: {} periods, {} states ({} corrupted), {} commands applied, {} ignored for mode_machine, {} corrupt",
+                    s.periods,
+                    s.states_published,
+                    s.states_corrupted,
+                    s.commands_applied,
+                    s.commands_wrong_mode_machine,
+                    s.commands_corrupt
+                );
+                return Ok(());
+            }
             sim_server(task, &scene, &link, idle_timeout, realtime)
+        }
+        Some(Cmd::Bridge {
+            network_interface,
+            link,
+            discovery,
+            idle,
+        }) => {
+            let stop = runtime::robot::signal_flag();
+            let s = runtime::robot::bridge(
+                &network_interface,
+                &link,
+                std::time::Duration::from_secs_f64(discovery),
+                std::time::Duration::from_secs_f64(idle),
+                &stop,
+            )?;
+            eprintln!(
+                "bridge: {} states forwarded, {} dropped (bad CRC), {} commands sent, {} held",
+                s.states_forwarded, s.states_dropped, s.commands_sent, s.commands_held
+            );
+            Ok(())
         }
         Some(Cmd::Bench { seconds }) => bench::run(seconds),
         Some(Cmd::Eval {
@@ -199,9 +337,47 @@ fn run(args: &RunArgs) -> Result<()> {
     let (task, scene) = app::task_and_scene(args.task, spec.as_ref())?;
     let policy = args.policy.clone().context("--policy is required")?;
     let log = args.log.clone().context("--log is required")?;
+    if let Backend::G1 = args.backend {
+        let link = if args.no_bridge {
+            args.link.clone()
+        } else {
+            format!("{}-{}", args.link, std::process::id())
+        };
+        let opts = runtime::deploy_run::DeployOptions {
+            task,
+            policy,
+            reference: args.reference.clone(),
+            tau_s: args.tau,
+            policy_s: args.duration.unwrap_or(app::DEFAULT_DURATION_S),
+            max_wait_s: args.max_wait,
+            interface: args.network_interface.clone(),
+            link,
+            spawn_bridge: !args.no_bridge,
+            estimator: !args.no_estimator,
+            keyboard: args.keyboard,
+            deploy: runtime::deploy::DeployConfig::default(),
+            log: log.clone(),
+        };
+        println!(
+            "runtime: `{task}` on a G1 over DDS ({}): zero torque until Start, ramp, hold until A (Select or B: e-stop)",
+            opts.interface
+        );
+        let s = runtime::deploy_run::run(&opts)?;
+        println!(
+            "runtime: {} ticks, τ = {} s ({}), policy enabled at tick {:?}",
+            s.ticks, s.tau_s, s.tau_source, s.enabled_at
+        );
+        match s.damping {
+            None => println!("  safety: running throughout"),
+            Some((tick, reason)) => println!("  safety: damping from tick {tick} ({reason:?})"),
+        }
+        println!("  log: {} ({} records)", log.display(), s.records);
+        return Ok(());
+    }
     let opts = RunOptions {
         backend: match args.backend {
             Backend::Sim => BackendOptions::Sim,
+            Backend::G1 => unreachable!("handled above"),
             Backend::Shm => BackendOptions::Shm {
                 link: args.link.clone(),
                 state_timeout: (!args.realtime)

@@ -32,7 +32,14 @@
 //! hold timers, contacts), which writes the task block and, given a reward candidate, its
 //! terms (averaged over the control period) and the task reward; episodes report success by
 //! Table IV's criteria.
+//!
+//! **Domain randomisation** ([`TrackingConfig::domain_randomization`], off by default; see
+//! [`crate::domain`]): per episode at reset, friction, link masses, PD gains, motor latency and
+//! IMU biases are drawn from the world's own stream after the reset's draws, and each
+//! observation gets IMU white noise; the terms that live in the model give every world its own
+//! model copy. Off, nothing is drawn and every world shares the scene's model, as before.
 
+use crate::domain::{self, DomainEpisode, DomainRandomization, Nominal};
 use g1_model::NUM_JOINTS;
 use g1_model::contract::ACTION_DIM;
 use g1_model::contract::{
@@ -334,6 +341,9 @@ pub struct TrackingConfig {
     /// What episodes are rewarded for (older run files: tracking).
     #[serde(default)]
     pub reward: RewardMode,
+    /// Domain randomisation (older run files, and the default: off).
+    #[serde(default)]
+    pub domain_randomization: DomainRandomization,
 }
 
 impl Default for TrackingConfig {
@@ -353,6 +363,7 @@ impl Default for TrackingConfig {
             reset_noise_rad: 0.02,
             physics: Physics::TRAINING,
             reward: RewardMode::Tracking,
+            domain_randomization: DomainRandomization::OFF,
         }
     }
 }
@@ -408,6 +419,8 @@ impl TrackingConfig {
                 "tracking.release: τ up to {latest} s lies outside the reference ({duration_s:.3} s)"
             ));
         }
+        self.domain_randomization
+            .validate(self.physics.substeps as usize)?;
         Ok(())
     }
 }
@@ -461,6 +474,9 @@ pub struct EpisodeState {
     pub task: TaskState,
     /// Position of the reset generator (ChaCha8 word position).
     pub rng_word_pos: u128,
+    /// The episode's domain randomisation (`None`: off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub domain: Option<DomainEpisode>,
 }
 
 /// A saved environment: per env the physics state, the episode state and the observation.
@@ -659,7 +675,21 @@ impl TrackingEnv {
         let task = scene.task();
         let layout = Layout::new(task);
         let first = reset_state(&reference, 0.0);
-        let batch = BatchSim::new(&sim, n_envs, threads, &first)?;
+        let mut batch = BatchSim::new(&sim, n_envs, threads, &first)?;
+        let dr = cfg.domain_randomization;
+        let nominal = if dr.is_active() {
+            Some(Nominal::of(&sim)?)
+        } else {
+            None
+        };
+        let own_models = dr.needs_own_models(sim.layout().actuation);
+        if own_models {
+            // Model parameters vary per world: each gets its own copy of the scene's model.
+            let xml = scene.to_mjcf(&RobotOptions::with_physics(cfg.physics));
+            for w in batch.worlds_mut() {
+                *w = domain::own_world(&xml, &sim, &first)?;
+            }
+        }
         let term_names: Vec<String> = reward
             .as_ref()
             .map(|c| c.terms.iter().map(|t| t.name.clone()).collect())
@@ -679,6 +709,7 @@ impl TrackingEnv {
                         task_term_sums: vec![0.0; k],
                         task: TaskState::default(),
                         rng_word_pos: 0,
+                        domain: None,
                     },
                     rng: g1_sim::world_rng(seed, i),
                     tracker: TaskTracker::new(scene, sim.model(), reward.clone())?,
@@ -707,6 +738,9 @@ impl TrackingEnv {
                 layout,
                 tilt: cfg.tilt_rule.unwrap_or(TiltRule::for_task(task)),
                 cfg,
+                nominal,
+                own_models,
+                actuation: sim.layout().actuation,
             },
             seed,
             slots,
@@ -879,8 +913,28 @@ impl TrackingEnv {
             .zip(&mut self.slots)
             .enumerate()
         {
-            w.restore_physics(&physics[i])?;
             s.ep = episodes[i].clone();
+            match &self.sh.nominal {
+                None => s.ep.domain = None,
+                Some(nominal) => {
+                    let d = match s.ep.domain.take() {
+                        Some(d) => d,
+                        // (A state saved without randomisation: nominal, holding the last action.)
+                        None => DomainEpisode {
+                            sample: domain::DomainSample::nominal(),
+                            held_q_target_rad: targets_of(&s.ep.prev_action, i)?,
+                        },
+                    };
+                    d.sample
+                        .validate(nominal.links.len())
+                        .map_err(|e| EnvError::Invalid(format!("saved episode of env {i}: {e}")))?;
+                    if self.sh.own_models {
+                        domain::apply(w, nominal, &d.sample)?;
+                    }
+                    s.ep.domain = Some(d);
+                }
+            }
+            w.restore_physics(&physics[i])?;
             if s.ep.task_term_sums.len() != k {
                 return Err(EnvError::Invalid(format!(
                     "saved episode of env {i} has {} task terms, this run has {k}",
@@ -984,6 +1038,16 @@ impl TrackingEnv {
         self.slots.get(i).map(episode_t)
     }
 
+    /// World `i` (its data and model).
+    pub fn world(&self, i: usize) -> Option<&World> {
+        self.batch.world(i)
+    }
+
+    /// The domain randomisation of environment `i`'s current episode (`None`: off).
+    pub fn domain_episode(&self, i: usize) -> Option<&DomainEpisode> {
+        self.slots.get(i).and_then(|s| s.ep.domain.as_ref())
+    }
+
     /// Mutable access to a world (tests inject faults through it).
     pub fn world_mut(&mut self, i: usize) -> Option<&mut World> {
         self.batch.world_mut(i)
@@ -1019,6 +1083,12 @@ struct Shared {
     layout: Layout,
     task_dim: usize,
     tilt: TiltRule,
+    /// The scene's nominal parameters (`Some` iff domain randomisation is on).
+    nominal: Option<Nominal>,
+    /// Whether every world has its own model (model parameters are randomised).
+    own_models: bool,
+    /// Who closes the PD (where the gains are scaled).
+    actuation: g1_model::mjcf::Actuation,
 }
 
 /// The robot state of a reference frame at time `t_s` (pose and velocities): the shared
@@ -1083,6 +1153,8 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
             n => slot.rng.random_range(0..n),
         };
         let start = &sh.pool[k];
+        // The command in effect as the episode starts: the source policy's last.
+        start_domain(w, slot, sh, || targets_of(&start.prev_action, 0))?;
         w.restore_physics(&start.physics)?;
         slot.tracker.restore(start.task.clone(), w)?;
         slot.ep.start_t_s = start.t_s;
@@ -1116,6 +1188,8 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
     };
     let mut state = reset_state(reference, start_t_s);
     g1_sim::perturb_joints(&mut slot.rng, &mut state.q_rad, cfg.reset_noise_rad);
+    // The command in effect as the episode starts: the reset's hold of its pose.
+    start_domain(w, slot, sh, || Ok(state.q_rad))?;
     w.reset(&state)?;
     slot.tracker.reset(w)?;
     slot.ep.start_t_s = start_t_s;
@@ -1128,6 +1202,48 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
     Ok(())
 }
 
+/// Joint targets of a saved previous action (29 values, checked).
+fn targets_of(prev_action: &[f32], env: usize) -> Result<[f64; NUM_JOINTS]> {
+    let a: [f32; ACTION_DIM] = prev_action.try_into().map_err(|_| {
+        EnvError::Invalid(format!(
+            "env {env}: {} previous actions, expected {ACTION_DIM}",
+            prev_action.len()
+        ))
+    })?;
+    let mut q = [0f64; NUM_JOINTS];
+    action_to_targets(&a, &mut q).map_err(|e| EnvError::NonFinite {
+        what: format!("previous action: {e}"),
+        env,
+    })?;
+    Ok(q)
+}
+
+/// Draw the episode's domain randomisation (after the reset's own draws) and write its model
+/// parameters into the world's own model, before the world is reset or restored. Off: nothing
+/// is drawn or written.
+fn start_domain(
+    w: &mut World,
+    slot: &mut Slot,
+    sh: &Shared,
+    held_q_target_rad: impl FnOnce() -> Result<[f64; NUM_JOINTS]>,
+) -> Result<()> {
+    let Some(nominal) = &sh.nominal else {
+        return Ok(());
+    };
+    let sample = sh
+        .cfg
+        .domain_randomization
+        .draw(&mut slot.rng, nominal.links.len());
+    if sh.own_models {
+        domain::apply(w, nominal, &sample)?;
+    }
+    slot.ep.domain = Some(DomainEpisode {
+        sample,
+        held_q_target_rad: held_q_target_rad()?,
+    });
+    Ok(())
+}
+
 fn observe(w: &World, slot: &mut Slot, sh: &Shared, into_final: bool) -> Result<()> {
     let s = w.state();
     let mut task = [0f32; contract::MAX_TASK_DIM];
@@ -1137,7 +1253,12 @@ fn observe(w: &World, slot: &mut Slot, sh: &Shared, into_final: bool) -> Result<
     let t = episode_t(slot);
     let prev_action: [f32; ACTION_DIM] =
         core::array::from_fn(|i| slot.ep.prev_action.get(i).copied().unwrap_or(0.0));
-    let p = s.proprio(prev_action);
+    let mut p = s.proprio(prev_action);
+    if let Some(d) = &slot.ep.domain {
+        sh.cfg
+            .domain_randomization
+            .observe_imu(&mut slot.rng, &d.sample, &mut p);
+    }
     let clock = ReferenceClock {
         t_s: t,
         tau_s: tau_of(slot, sh),
@@ -1172,9 +1293,25 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
         what: format!("action: {e}"),
         env: i,
     })?;
-    w.set_command(&g1_model::motor::hold(&q_target));
     let tick = std::time::Instant::now();
-    w.step_control_observed(&mut slot.tracker)?;
+    match &mut slot.ep.domain {
+        None => {
+            w.set_command(&g1_model::motor::hold(&q_target));
+            w.step_control_observed(&mut slot.tracker)?;
+        }
+        Some(d) => {
+            // Latency: the previous command holds for the first k physics steps.
+            let n = w.decimation();
+            let k = (d.sample.latency_physics_steps as usize).min(n);
+            if k > 0 {
+                w.set_command(&d.command(&d.held_q_target_rad, sh.actuation));
+                w.step_observed(k, &mut slot.tracker)?;
+            }
+            w.set_command(&d.command(&q_target, sh.actuation));
+            w.step_observed(n - k, &mut slot.tracker)?;
+            d.held_q_target_rad = q_target;
+        }
+    }
     slot.physics_s = tick.elapsed().as_secs_f64();
     slot.ep.steps += 1;
     slot.ep.prev_action.copy_from_slice(&slot.action);
@@ -1672,6 +1809,527 @@ mod tests {
             env.tilt_rule(),
             TiltRule::FollowReference,
             "the handstand's rule"
+        );
+    }
+}
+
+#[cfg(test)]
+mod domain_tests {
+    use super::*;
+    use crate::domain::{DomainSample, ScaleRange};
+    use std::sync::Arc;
+
+    fn crouch() -> Reference {
+        motion::synthetic::crouch(2.0, 0.12, 30.0).unwrap()
+    }
+
+    /// First-frame resets without joint noise, never ended by tracking error in a few steps.
+    fn plain(dr: DomainRandomization) -> TrackingConfig {
+        TrackingConfig {
+            reset: ResetMode::FirstFrame,
+            reset_noise_rad: 0.0,
+            fall_height_m: 10.0,
+            max_root_error_m: 10.0,
+            max_end_effector_error_m: 10.0,
+            domain_randomization: dr,
+            ..TrackingConfig::default()
+        }
+    }
+
+    fn actions(seed: u64, n: usize, steps: usize) -> Vec<Vec<f32>> {
+        let mut rng = g1_sim::world_rng(seed, 0);
+        (0..steps)
+            .map(|_| {
+                (0..n * ACTION_DIM)
+                    .map(|_| rng.random_range(-1.5f32..1.5))
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Observation, reward, final-observation and termination bits of a rollout.
+    fn rollout_bits(env: &mut TrackingEnv, actions: &[Vec<f32>]) -> Vec<u32> {
+        let mut bits = Vec::new();
+        let mut obs = Vec::new();
+        env.reset_all().unwrap();
+        env.observations_into(&mut obs);
+        bits.extend(obs.iter().map(|x| x.to_bits()));
+        for a in actions {
+            let out = env.step(a).unwrap();
+            env.observations_into(&mut obs);
+            bits.extend(obs.iter().map(|x| x.to_bits()));
+            bits.extend(out.rewards.iter().map(|x| x.to_bits()));
+            bits.extend(out.final_obs.iter().map(|x| x.to_bits()));
+            bits.extend(out.terminated.iter().map(|&t| u32::from(t)));
+        }
+        bits
+    }
+
+    fn shares_model(env: &TrackingEnv, i: usize, j: usize) -> bool {
+        let model = |k: usize| env.world(k).unwrap().data().model();
+        Arc::ptr_eq(model(i), model(j))
+    }
+
+    #[test]
+    fn off_is_bit_identical_to_a_config_without_the_field_and_draws_nothing() {
+        // A run file written before domain randomisation existed.
+        let mut json = serde_json::to_value(TrackingConfig::default()).unwrap();
+        json.as_object_mut()
+            .unwrap()
+            .remove("domain_randomization")
+            .unwrap();
+        let old: TrackingConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(old.domain_randomization, DomainRandomization::OFF);
+        assert_eq!(old, TrackingConfig::default());
+        let acts = actions(3, 3, 40);
+        let run = |cfg: TrackingConfig| {
+            let mut env = TrackingEnv::new(Task::Flat, crouch(), cfg, 3, 2, 8).unwrap();
+            let bits = rollout_bits(&mut env, &acts);
+            assert!(env.domain_episode(0).is_none());
+            assert!(shares_model(&env, 0, 2), "off: one shared model");
+            let (_, eps, _) = env.save_state().unwrap();
+            let saved = serde_json::to_string(&eps[0]).unwrap();
+            assert!(!saved.contains("domain"), "{saved}");
+            (bits, eps.iter().map(|e| e.rng_word_pos).collect::<Vec<_>>())
+        };
+        let a = run(TrackingConfig::default());
+        let b = run(old);
+        let c = run(TrackingConfig {
+            domain_randomization: DomainRandomization::OFF,
+            ..TrackingConfig::default()
+        });
+        assert_eq!(a, b);
+        assert_eq!(a, c);
+        // Off draws exactly what the environment drew before: the reset noise and start frame
+        // per episode (the same stream positions as a config without the field).
+        assert!(a.1.iter().all(|&p| p > 0));
+    }
+
+    #[test]
+    fn mass_and_friction_scales_change_only_their_own_worlds_model() {
+        let dr = DomainRandomization {
+            friction_scale: ScaleRange::new(0.5, 1.25),
+            link_mass_scale: ScaleRange::new(0.8, 1.2),
+            ..DomainRandomization::OFF
+        };
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), plain(dr), 2, 2, 4).unwrap();
+        env.reset_all().unwrap();
+        let shared = G1Sim::from_scene(
+            &Scene::default_for(Task::Flat),
+            &RobotOptions::with_physics(Physics::TRAINING),
+        )
+        .unwrap();
+        let nominal = shared.model();
+        let (_, nominal_inertia, nominal_friction) = crate::domain::read_params(nominal);
+        let links = Nominal::of(&shared).unwrap().links;
+        assert_eq!(
+            links.len(),
+            g1_model::NUM_BODIES,
+            "every G1 link, no world body"
+        );
+        assert!(!shares_model(&env, 0, 1));
+        let mut masses = Vec::new();
+        for i in 0..2 {
+            let d = env.domain_episode(i).unwrap().clone();
+            let model = env.world(i).unwrap().data().model();
+            let mass = model.body_mass();
+            let (subtree, inertia, friction) = crate::domain::read_params(model);
+            assert_eq!(d.sample.link_mass_scale.len(), links.len());
+            assert!((0.5..=1.25).contains(&d.sample.friction_scale));
+            for b in 0..model.nbody() {
+                let s = links
+                    .iter()
+                    .position(|&l| l == b)
+                    .map_or(1.0, |k| d.sample.link_mass_scale[k]);
+                assert_eq!(mass[b].to_bits(), (nominal.body_mass()[b] * s).to_bits());
+                for k in 0..3 {
+                    assert_eq!(inertia[3 * b + k], nominal_inertia[3 * b + k] * s);
+                }
+            }
+            let total: f64 = mass.iter().sum();
+            assert!(
+                (subtree[0] - total).abs() < 1e-9,
+                "{} vs {total}",
+                subtree[0]
+            );
+            for g in 0..model.ngeom() {
+                assert_eq!(
+                    friction[3 * g],
+                    nominal_friction[3 * g] * d.sample.friction_scale
+                );
+                // Torsional and rolling friction are left alone.
+                assert_eq!(friction[3 * g + 1], nominal_friction[3 * g + 1]);
+            }
+            masses.push(mass.to_vec());
+        }
+        assert_ne!(masses[0], masses[1], "each world its own draw");
+        // The scene's model is untouched.
+        let fresh = G1Sim::from_scene(
+            &Scene::default_for(Task::Flat),
+            &RobotOptions::with_physics(Physics::TRAINING),
+        )
+        .unwrap();
+        assert_eq!(fresh.model().body_mass(), nominal.body_mass());
+        // A new episode draws again, from the nominal values (not compounding).
+        let before = env.domain_episode(0).unwrap().sample.clone();
+        env.reset_all().unwrap();
+        let after = env.domain_episode(0).unwrap().sample.clone();
+        assert_ne!(before, after);
+        let pelvis = links[0];
+        assert_eq!(
+            env.world(0).unwrap().data().model().body_mass()[pelvis],
+            nominal.body_mass()[pelvis] * after.link_mass_scale[0]
+        );
+        // And a heavier robot moves differently from the same start.
+        let zero = vec![0.0f32; 2 * ACTION_DIM];
+        env.step(&zero).unwrap();
+        let z = |e: &TrackingEnv, i| e.robot_state(i).unwrap().pelvis_in_world_m[2];
+        let mut off = TrackingEnv::new(
+            Task::Flat,
+            crouch(),
+            plain(DomainRandomization::OFF),
+            2,
+            1,
+            4,
+        )
+        .unwrap();
+        off.reset_all().unwrap();
+        off.step(&zero).unwrap();
+        assert_ne!(z(&env, 0), z(&off, 0));
+    }
+
+    #[test]
+    fn gain_scales_reach_the_servos_model_or_the_motor_command() {
+        let dr = DomainRandomization {
+            kp_scale: ScaleRange::new(0.9, 1.1),
+            kd_scale: ScaleRange::new(0.8, 1.2),
+            ..DomainRandomization::OFF
+        };
+        // Position servos (the training physics): the gains are the model's, per world.
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), plain(dr), 2, 1, 6).unwrap();
+        env.reset_all().unwrap();
+        assert!(!shares_model(&env, 0, 1));
+        for i in 0..2 {
+            let s = env.domain_episode(i).unwrap().sample.clone();
+            let model = env.world(i).unwrap().data().model();
+            let layout = g1_sim::Layout::of(model);
+            assert!(
+                layout.is_err(),
+                "scaled servos are not the convention gains"
+            );
+            for (j, spec) in g1_model::JOINTS.iter().enumerate() {
+                let a = model
+                    .actuator_id(g1_model::mjcf::actuator_name(spec.name))
+                    .unwrap();
+                let (gain, bias) = model.actuator_gain_bias(a).unwrap();
+                assert_eq!(gain[0], spec.kp() * s.kp_scale[j]);
+                assert_eq!(bias[1], -spec.kp() * s.kp_scale[j]);
+                assert_eq!(bias[2], -spec.kd() * s.kd_scale[j]);
+            }
+            assert!(s.kp_scale.iter().all(|x| (0.9..=1.1).contains(x)));
+        }
+        env.step(&[0.0; 2 * ACTION_DIM]).unwrap();
+        // The explicit motor PD: the gains are the command's; the model stays shared.
+        let motor = TrackingConfig {
+            physics: Physics::REFERENCE,
+            ..plain(dr)
+        };
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), motor, 2, 1, 6).unwrap();
+        env.reset_all().unwrap();
+        assert!(shares_model(&env, 0, 1));
+        env.step(&[0.1; 2 * ACTION_DIM]).unwrap();
+        for i in 0..2 {
+            let s = &env.domain_episode(i).unwrap().sample;
+            let cmd = env.world(i).unwrap().command();
+            for (j, spec) in g1_model::JOINTS.iter().enumerate() {
+                assert_eq!(cmd[j].kp, spec.kp() * s.kp_scale[j]);
+                assert_eq!(cmd[j].kd, spec.kd() * s.kd_scale[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn latency_applies_each_command_the_drawn_physics_steps_late() {
+        let dr = DomainRandomization {
+            max_latency_physics_steps: 3,
+            ..DomainRandomization::OFF
+        };
+        let n = 6;
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), plain(dr), n, 2, 2).unwrap();
+        env.reset_all().unwrap();
+        let sim = G1Sim::from_scene(
+            &Scene::default_for(Task::Flat),
+            &RobotOptions::with_physics(Physics::TRAINING),
+        )
+        .unwrap();
+        let start = reset_state(&crouch(), 0.0);
+        let mut manual: Vec<World> = (0..n).map(|_| sim.world(&start).unwrap()).collect();
+        let mut held = vec![start.q_rad; n];
+        let ks: Vec<usize> = (0..n)
+            .map(|i| env.domain_episode(i).unwrap().sample.latency_physics_steps as usize)
+            .collect();
+        assert!(ks.iter().all(|&k| k <= 3), "{ks:?}");
+        assert!(ks.contains(&0) && ks.iter().any(|&k| k > 0), "{ks:?}");
+        for a in actions(5, n, 3) {
+            env.step(&a).unwrap();
+            for (i, w) in manual.iter_mut().enumerate() {
+                let mut q = [0.0; NUM_JOINTS];
+                action_to_targets(
+                    a[i * ACTION_DIM..(i + 1) * ACTION_DIM].try_into().unwrap(),
+                    &mut q,
+                )
+                .unwrap();
+                // The previous command for k physics steps, then this one for the rest.
+                w.set_command(&g1_model::motor::hold(&held[i]));
+                w.step(ks[i]).unwrap();
+                w.set_command(&g1_model::motor::hold(&q));
+                w.step(4 - ks[i]).unwrap();
+                held[i] = q;
+                let (got, want) = (env.robot_state(i).unwrap(), w.state());
+                assert_eq!(
+                    got.q_rad.map(f64::to_bits),
+                    want.q_rad.map(f64::to_bits),
+                    "world {i}, k = {}",
+                    ks[i]
+                );
+                assert_eq!(
+                    env.domain_episode(i)
+                        .unwrap()
+                        .held_q_target_rad
+                        .map(f64::to_bits),
+                    q.map(f64::to_bits)
+                );
+            }
+        }
+        // Without latency the same actions give another motion (k > 0 did delay something).
+        let mut on_time = TrackingEnv::new(
+            Task::Flat,
+            crouch(),
+            plain(DomainRandomization::OFF),
+            n,
+            1,
+            2,
+        )
+        .unwrap();
+        on_time.reset_all().unwrap();
+        for a in actions(5, n, 3) {
+            on_time.step(&a).unwrap();
+        }
+        for (i, &k) in ks.iter().enumerate() {
+            let same = env.robot_state(i).unwrap().q_rad == on_time.robot_state(i).unwrap().q_rad;
+            assert_eq!(same, k == 0, "world {i}, k = {k}");
+        }
+        // A latency of a whole control period is refused by name.
+        let bad = DomainRandomization {
+            max_latency_physics_steps: 4,
+            ..DomainRandomization::OFF
+        };
+        let e = TrackingEnv::new(Task::Flat, crouch(), plain(bad), 1, 1, 0).unwrap_err();
+        assert!(e.to_string().contains("max_latency_physics_steps"), "{e}");
+    }
+
+    #[test]
+    fn imu_biases_shift_and_noise_perturbs_the_observed_gyro_and_orientation() {
+        let layout = Layout::new(Task::Flat);
+        let (g0, _) = layout.field("root_ang_vel_in_body_rad_s").unwrap();
+        let (q0, _) = layout.field("root_quat_wxyz").unwrap();
+        let bias = DomainRandomization {
+            gyro_bias_rad_s: 0.02,
+            orientation_bias_rad: 0.02,
+            ..DomainRandomization::OFF
+        };
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), plain(bias), 2, 1, 3).unwrap();
+        env.reset_all().unwrap();
+        let mut obs = Vec::new();
+        for step in 0..3 {
+            if step > 0 {
+                env.step(&[0.0; 2 * ACTION_DIM]).unwrap();
+            }
+            env.observations_into(&mut obs);
+            for i in 0..2 {
+                let s = env.domain_episode(i).unwrap().sample.clone();
+                let st = env.robot_state(i).unwrap();
+                let row = &obs[i * layout.obs_dim()..];
+                for k in 0..3 {
+                    assert!(s.gyro_bias_rad_s[k].abs() <= 0.02 && s.gyro_bias_rad_s[k] != 0.0);
+                    assert_eq!(
+                        row[g0 + k],
+                        (st.pelvis_ang_vel_in_body_rad_s[k] + s.gyro_bias_rad_s[k]) as f32,
+                        "step {step} world {i} axis {k}"
+                    );
+                }
+                let q = motion::rotation::normalise(g1_model::kinematics::quat_mul(
+                    &st.pelvis_quat_wxyz,
+                    &motion::rotation::quat_from_axis_angle(s.orientation_bias_rad),
+                ));
+                let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
+                for k in 0..4 {
+                    assert_eq!(row[q0 + k], (sign * q[k]) as f32);
+                }
+                let tilt = motion::ik::rotation_error(st.pelvis_quat_wxyz, q);
+                let angle = tilt.iter().map(|x| x * x).sum::<f64>().sqrt();
+                assert!(
+                    angle > 0.0 && angle <= 0.02 * 3f64.sqrt() + 1e-12,
+                    "{angle}"
+                );
+            }
+        }
+        // White noise: a fresh error every observation, within its half-width.
+        let noise = DomainRandomization {
+            gyro_noise_rad_s: 0.05,
+            ..DomainRandomization::OFF
+        };
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), plain(noise), 1, 1, 3).unwrap();
+        env.reset_all().unwrap();
+        let mut errors = Vec::new();
+        for _ in 0..4 {
+            env.step(&[0.0; ACTION_DIM]).unwrap();
+            env.observations_into(&mut obs);
+            let st = env.robot_state(0).unwrap();
+            let e = obs[g0] as f64 - st.pelvis_ang_vel_in_body_rad_s[0];
+            assert!(e.abs() <= 0.05 + 1e-6, "{e}");
+            assert_eq!(
+                env.domain_episode(0).unwrap().sample.gyro_bias_rad_s,
+                [0.0; 3]
+            );
+            errors.push(e);
+        }
+        assert!(errors.windows(2).all(|w| w[0] != w[1]), "{errors:?}");
+    }
+
+    #[test]
+    fn randomised_runs_repeat_bit_for_bit_whatever_the_threads_and_resume_exactly() {
+        let cfg = TrackingConfig {
+            domain_randomization: DomainRandomization::robot(),
+            ..TrackingConfig::default()
+        };
+        let acts = actions(9, 4, 30);
+        let run = |threads: usize, seed: u64| {
+            let mut env = TrackingEnv::new(Task::Flat, crouch(), cfg, 4, threads, seed).unwrap();
+            let bits = rollout_bits(&mut env, &acts);
+            let (_, eps, _) = env.save_state().unwrap();
+            let samples =
+                serde_json::to_string(&eps.iter().map(|e| e.domain.clone()).collect::<Vec<_>>())
+                    .unwrap();
+            (bits, samples, env)
+        };
+        let (b1, s1, env) = run(1, 7);
+        let (b2, s2, _) = run(2, 7);
+        assert_eq!(b1, b2, "observations and rewards, 1 vs 2 threads");
+        assert_eq!(s1, s2, "draws, 1 vs 2 threads");
+        let (b3, s3, _) = run(1, 8);
+        assert_ne!(s1, s3, "another seed, other draws");
+        assert_ne!(b1, b3);
+        // Episodes ended and drew again within the rollout.
+        assert!(
+            env.save_state()
+                .unwrap()
+                .1
+                .iter()
+                .any(|e| e.start_t_s > 0.0 || e.steps < 30)
+        );
+
+        // Save mid-run, restore into a fresh environment, and both go on identically.
+        let mut a = TrackingEnv::new(Task::Flat, crouch(), cfg, 4, 2, 7).unwrap();
+        let _ = rollout_bits(&mut a, &acts[..12]);
+        let (physics, episodes, obs) = a.save_state().unwrap();
+        let json = serde_json::to_string(&episodes).unwrap();
+        let episodes: Vec<EpisodeState> = serde_json::from_str(&json).unwrap();
+        let mut b = TrackingEnv::new(Task::Flat, crouch(), cfg, 4, 1, 7).unwrap();
+        b.restore_state(&physics, &episodes, &obs).unwrap();
+        for i in 0..4 {
+            assert_eq!(
+                a.world(i).unwrap().data().model().body_mass(),
+                b.world(i).unwrap().data().model().body_mass()
+            );
+        }
+        let (mut oa, mut ob) = (Vec::new(), Vec::new());
+        for act in &acts[12..] {
+            let (ra, rb) = (a.step(act).unwrap(), b.step(act).unwrap());
+            assert_eq!(
+                ra.rewards.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                rb.rewards.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+            a.observations_into(&mut oa);
+            b.observations_into(&mut ob);
+            assert_eq!(
+                oa.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                ob.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+        }
+        // A bad saved sample is refused by name.
+        let mut bad = episodes.clone();
+        if let Some(d) = bad[0].domain.as_mut() {
+            d.sample.link_mass_scale.pop();
+        }
+        let e = b.restore_state(&physics, &bad, &obs).unwrap_err();
+        assert!(e.to_string().contains("link mass scales"), "{e}");
+    }
+
+    #[test]
+    fn the_settings_are_validated_and_travel_with_the_config() {
+        let cfg = TrackingConfig {
+            domain_randomization: DomainRandomization::robot(),
+            ..TrackingConfig::default()
+        };
+        let text = serde_json::to_string(&cfg).unwrap();
+        assert!(
+            text.contains("\"friction_scale\":{\"min\":0.5,\"max\":1.25}"),
+            "{text}"
+        );
+        let back: TrackingConfig = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, cfg);
+        // Partial settings: the missing terms are off.
+        let mut json = serde_json::to_value(TrackingConfig::default()).unwrap();
+        json["domain_randomization"] = serde_json::json!({"gyro_bias_rad_s": 0.01});
+        let partial: TrackingConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(
+            partial.domain_randomization,
+            DomainRandomization {
+                gyro_bias_rad_s: 0.01,
+                ..DomainRandomization::OFF
+            }
+        );
+        for (dr, field) in [
+            (
+                DomainRandomization {
+                    friction_scale: ScaleRange::new(1.2, 0.8),
+                    ..DomainRandomization::OFF
+                },
+                "friction_scale",
+            ),
+            (
+                DomainRandomization {
+                    link_mass_scale: ScaleRange::new(0.0, 1.0),
+                    ..DomainRandomization::OFF
+                },
+                "link_mass_scale",
+            ),
+            (
+                DomainRandomization {
+                    gyro_noise_rad_s: f64::NAN,
+                    ..DomainRandomization::OFF
+                },
+                "gyro_noise_rad_s",
+            ),
+        ] {
+            let e = TrackingEnv::new(Task::Flat, crouch(), plain(dr), 1, 1, 0).unwrap_err();
+            assert!(e.to_string().contains(field), "{e}");
+        }
+        // A fixed (degenerate) scale draws nothing but still applies.
+        let fixed = DomainRandomization {
+            friction_scale: ScaleRange::new(0.7, 0.7),
+            ..DomainRandomization::OFF
+        };
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), plain(fixed), 1, 1, 0).unwrap();
+        env.reset_all().unwrap();
+        assert_eq!(env.domain_episode(0).unwrap().sample.friction_scale, 0.7);
+        assert_eq!(
+            DomainSample {
+                friction_scale: 0.7,
+                ..DomainSample::nominal()
+            },
+            env.domain_episode(0).unwrap().sample
         );
     }
 }

@@ -225,6 +225,7 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
         sweep_points: 12,
         no_ablations: true,
         dry_run: false,
+        domain_randomization: None,
     })
     .map(|_| ())
 }

@@ -55,6 +55,10 @@ pub struct PipelineArgs {
     /// Check every stage's configuration and project its cost on this machine; train nothing.
     #[arg(long)]
     pub dry_run: bool,
+    /// Domain randomisation of every training stage: `off` (the default, and the method's)
+    /// or `robot` (see `trainer track --domain-randomization`).
+    #[arg(long, value_enum)]
+    pub domain_randomization: Option<trainer::domain::DomainPreset>,
 }
 
 /// One stage's line of the summary.
@@ -233,6 +237,7 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
         device: None,
         init_from: None,
         dry_run: false,
+        domain_randomization: a.domain_randomization,
     })?;
     record(&mut stages_done, "track", &track, t0, before);
     let start = a.out.join("track-start");
@@ -460,6 +465,9 @@ fn dry_run(
         cfg.threads = n;
     }
     cfg.iterations = scaled(a.preset, Stage::Track, a.budget);
+    if let Some(d) = a.domain_randomization {
+        cfg.tracking.domain_randomization = d.settings();
+    }
     let per_iteration_s = crate::dry_run::run(&cfg, reference)?;
     let k = spec.candidates.len();
     let rows = [

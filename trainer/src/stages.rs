@@ -67,6 +67,11 @@ pub struct TrackArgs {
     /// Where the network runs: `cpu` or `cuda` (physics stays on the CPU threads).
     #[arg(long, value_enum)]
     pub device: Option<train::ComputeDevice>,
+    /// Domain randomisation: `off` (the default, and the method's) or `robot` (friction, link
+    /// masses, PD gains, motor latency and IMU noise for sim-to-real; see
+    /// `trainer::domain::DomainRandomization::robot`). The later stages inherit it.
+    #[arg(long, value_enum)]
+    pub domain_randomization: Option<trainer::domain::DomainPreset>,
     /// Start from the latest checkpoint of this run folder (its network and normaliser; e.g.
     /// a tracker of the clip's beginning continued on the whole clip) instead of a fresh policy.
     #[arg(long)]
@@ -282,6 +287,9 @@ pub fn track(a: &TrackArgs) -> Result<()> {
     }
     if let Some(p) = &a.physics {
         cfg.tracking.physics = g1_model::mjcf::Physics::parse(p).map_err(anyhow::Error::msg)?;
+    }
+    if let Some(d) = a.domain_randomization {
+        cfg.tracking.domain_randomization = d.settings();
     }
     if let Some(n) = a.envs {
         cfg.n_envs = n;
@@ -517,6 +525,9 @@ pub fn evaluate_with(
             None => trainer::env::ReleaseTime::Never,
         },
         after_release_s: after,
+        // Evaluation measures the policy in the nominal scene, deterministically (episode 0
+        // starts where the runtime's simulated run does), whatever it was trained under.
+        domain_randomization: trainer::domain::DomainRandomization::OFF,
         ..cfg.tracking
     };
     let horizon = tau_s.map_or(duration, |t| t + after);

@@ -1484,6 +1484,44 @@ mod tests {
         let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
     }
 
+    #[test]
+    fn domain_randomisation_is_recorded_in_the_run_and_a_randomised_run_resumes_exactly() {
+        let (run, mut cfg) = setup("domain");
+        // The method's presets train without it.
+        assert!(!cfg.tracking.domain_randomization.is_active());
+        let paper = TrainConfig::preset(Preset::Paper, Stage::Track, Task::Flat, &cfg.reference);
+        assert!(!paper.tracking.domain_randomization.is_active());
+        cfg.tracking.domain_randomization = crate::domain::DomainRandomization::robot();
+        let reference = load_reference(&cfg).unwrap();
+        let mut a = Trainer::new(cfg.clone(), reference, None).unwrap();
+        for _ in 0..3 {
+            a.iterate().unwrap();
+        }
+        let mut two = cfg.clone();
+        two.iterations = 2;
+        run_stage(&run, two, None, |_, _| {}).unwrap();
+        // config.json and the resume file both carry the settings.
+        let written: TrainConfig =
+            serde_json::from_str(&std::fs::read_to_string(run.config()).unwrap()).unwrap();
+        assert_eq!(written.tracking, cfg.tracking);
+        let bytes = std::fs::read(run.resume()).unwrap();
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let meta = header.metadata().clone().unwrap();
+        let saved: TrainConfig = serde_json::from_str(&meta["config"]).unwrap();
+        assert_eq!(saved.tracking, cfg.tracking);
+        assert!(
+            meta["progress"].contains("held_q_target_rad"),
+            "episode draws saved"
+        );
+        let resumed = run_stage(&run, cfg, None, |_, _| {}).unwrap();
+        assert_eq!(
+            parameter_bits(&resumed.policy).unwrap(),
+            parameter_bits(&a.policy).unwrap(),
+            "the resumed randomised run's next iterate differs from the uninterrupted run's"
+        );
+        let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
+    }
+
     /// A tiny box-jump `stage` with the bundled spec on a 3 s synthetic crouch in a fresh
     /// temporary folder: (folder, spec, config).
     fn box_jump_stage(name: &str, stage: Stage) -> (PathBuf, task::TaskSpec, TrainConfig) {

@@ -122,6 +122,55 @@ fn track_eval_and_finetune_write_their_run_folders() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+#[test]
+fn domain_randomization_is_turned_on_by_name_recorded_and_inherited() {
+    let d = common::tmp("train-cli", "domain");
+    let run = d.join("run");
+    let mut args = TINY_TRACK.to_vec();
+    args.extend([
+        "--out",
+        s(&run),
+        "--iterations",
+        "1",
+        "--domain-randomization",
+        "robot",
+    ]);
+    ok(&trainer(&args));
+    let cfg: serde_json::Value = json(&run.join("config.json"));
+    let dr = &cfg["tracking"]["domain_randomization"];
+    assert_eq!(dr["friction_scale"]["min"], 0.5, "{dr}");
+    assert_eq!(dr["link_mass_scale"]["max"], 1.1, "{dr}");
+    assert_eq!(dr["max_latency_physics_steps"], 2, "{dr}");
+    assert_eq!(dr["gyro_noise_rad_s"], 0.05, "{dr}");
+    // The next stage trains under the same randomisation.
+    let start = d.join("start");
+    ok(&trainer(&[
+        "finetune-start",
+        "--from",
+        s(&run),
+        "--out",
+        s(&start),
+        "--iterations",
+        "1",
+    ]));
+    let next: serde_json::Value = json(&start.join("config.json"));
+    assert_eq!(&next["tracking"]["domain_randomization"], dr);
+    // Without the flag it is off; an unknown name is refused.
+    let off = d.join("off");
+    let mut args = TINY_TRACK.to_vec();
+    args.extend(["--out", s(&off), "--iterations", "1"]);
+    ok(&trainer(&args));
+    let cfg: serde_json::Value = json(&off.join("config.json"));
+    let dr = &cfg["tracking"]["domain_randomization"];
+    assert_eq!(dr["max_latency_physics_steps"], 0, "{dr}");
+    assert_eq!(dr["friction_scale"]["min"], 1.0, "{dr}");
+    let mut args = TINY_TRACK.to_vec();
+    args.extend(["--out", s(&off), "--domain-randomization", "lots"]);
+    let bad = trainer(&args);
+    assert!(!bad.status.success());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// The release times of a run's saved episodes (from its resume file).
 fn saved_release_times(run: &Path) -> Vec<Option<f64>> {
     let bytes = std::fs::read(run.join("resume.safetensors")).expect("resume file");
