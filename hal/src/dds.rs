@@ -182,21 +182,30 @@ pub fn state_qos() -> QosPolicies {
         .build()
 }
 
-fn participant(interface: Ipv4Addr) -> Result<DomainParticipant, DdsError> {
-    DomainParticipantBuilder::new(DOMAIN_ID)
-        .with_only_networks([IpAddr::V4(interface)])
-        .build()
-        .map_err(|e| err("creating the domain participant", e))
+/// The three topics both sides use.
+struct Topics {
+    state: rustdds::Topic,
+    task: rustdds::Topic,
+    cmd: rustdds::Topic,
 }
 
-fn topic(
-    dp: &DomainParticipant,
-    name: &str,
-    type_name: &str,
-    qos: &QosPolicies,
-) -> Result<rustdds::Topic, DdsError> {
-    dp.create_topic(name.into(), type_name.into(), qos, TopicKind::NoKey)
-        .map_err(|e| err(&format!("creating topic {name}"), e))
+/// Join domain 0 on `interface` (announcing only it) and create the topics.
+fn join(interface: Ipv4Addr) -> Result<(DomainParticipant, Topics), DdsError> {
+    let dp = DomainParticipantBuilder::new(DOMAIN_ID)
+        .with_only_networks([IpAddr::V4(interface)])
+        .build()
+        .map_err(|e| err("creating the domain participant", e))?;
+    let topic = |name: &str, type_name: &str, qos: &QosPolicies| {
+        dp.create_topic(name.into(), type_name.into(), qos, TopicKind::NoKey)
+            .map_err(|e| err(&format!("creating topic {name}"), e))
+    };
+    let (cq, sq) = (command_qos(), state_qos());
+    let topics = Topics {
+        state: topic(LOW_STATE_TOPIC, LOW_STATE_TYPE, &sq)?,
+        task: topic(TASK_TOPIC, TASK_TYPE, &sq)?,
+        cmd: topic(LOW_CMD_TOPIC, LOW_CMD_TYPE, &cq)?,
+    };
+    Ok((dp, topics))
 }
 
 /// The newest frame a reader holds (older ones are taken and dropped).
@@ -252,19 +261,16 @@ impl DdsHal {
     /// refuse to run while another process publishes `rt/lowcmd`), then create the command
     /// writer. Errors name what failed; a second commander is refused.
     pub fn open(interface: Ipv4Addr, discovery: Duration) -> Result<DdsHal, DdsError> {
-        let participant = participant(interface)?;
+        let (participant, topics) = join(interface)?;
         let (cq, sq) = (command_qos(), state_qos());
-        let state_topic = topic(&participant, LOW_STATE_TOPIC, LOW_STATE_TYPE, &sq)?;
-        let task_topic = topic(&participant, TASK_TOPIC, TASK_TYPE, &sq)?;
-        let cmd_topic = topic(&participant, LOW_CMD_TOPIC, LOW_CMD_TYPE, &cq)?;
         let sub = participant
             .create_subscriber(&sq)
             .map_err(|e| err("creating the subscriber", e))?;
         let state = sub
-            .create_datareader_no_key::<Frame, RawCdr>(&state_topic, Some(sq.clone()))
+            .create_datareader_no_key::<Frame, RawCdr>(&topics.state, Some(sq.clone()))
             .map_err(|e| err("creating the rt/lowstate reader", e))?;
         let task = sub
-            .create_datareader_no_key::<Frame, RawCdr>(&task_topic, Some(sq.clone()))
+            .create_datareader_no_key::<Frame, RawCdr>(&topics.task, Some(sq.clone()))
             .map_err(|e| err("creating the task reader", e))?;
         let until = Instant::now() + discovery;
         loop {
@@ -285,7 +291,7 @@ impl DdsHal {
             .create_publisher(&cq)
             .map_err(|e| err("creating the publisher", e))?;
         let cmd = publisher
-            .create_datawriter_no_key::<Frame, RawCdr>(&cmd_topic, Some(cq.clone()))
+            .create_datawriter_no_key::<Frame, RawCdr>(&topics.cmd, Some(cq.clone()))
             .map_err(|e| err("creating the rt/lowcmd writer", e))?;
         Ok(DdsHal {
             cmd,
@@ -423,25 +429,22 @@ impl core::fmt::Debug for RobotSide {
 impl RobotSide {
     /// Join domain 0 on `interface` as the robot.
     pub fn open(interface: Ipv4Addr) -> Result<RobotSide, DdsError> {
-        let participant = participant(interface)?;
+        let (participant, topics) = join(interface)?;
         let (cq, sq) = (command_qos(), state_qos());
-        let state_topic = topic(&participant, LOW_STATE_TOPIC, LOW_STATE_TYPE, &sq)?;
-        let task_topic = topic(&participant, TASK_TOPIC, TASK_TYPE, &sq)?;
-        let cmd_topic = topic(&participant, LOW_CMD_TOPIC, LOW_CMD_TYPE, &cq)?;
         let publisher = participant
             .create_publisher(&sq)
             .map_err(|e| err("creating the publisher", e))?;
         let state = publisher
-            .create_datawriter_no_key::<Frame, RawCdr>(&state_topic, Some(sq.clone()))
+            .create_datawriter_no_key::<Frame, RawCdr>(&topics.state, Some(sq.clone()))
             .map_err(|e| err("creating the rt/lowstate writer", e))?;
         let task = publisher
-            .create_datawriter_no_key::<Frame, RawCdr>(&task_topic, Some(sq.clone()))
+            .create_datawriter_no_key::<Frame, RawCdr>(&topics.task, Some(sq.clone()))
             .map_err(|e| err("creating the task writer", e))?;
         let sub = participant
             .create_subscriber(&cq)
             .map_err(|e| err("creating the subscriber", e))?;
         let cmd = sub
-            .create_datareader_no_key::<Frame, RawCdr>(&cmd_topic, Some(cq.clone()))
+            .create_datareader_no_key::<Frame, RawCdr>(&topics.cmd, Some(cq.clone()))
             .map_err(|e| err("creating the rt/lowcmd reader", e))?;
         Ok(RobotSide {
             state,

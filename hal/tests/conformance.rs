@@ -51,25 +51,6 @@ fn shm_backend_conforms() {
         }
     })
     .unwrap_or_else(|f| panic!("{f}"));
-
-    /// Stops its server thread when dropped.
-    struct Guarded {
-        hal: ShmHal,
-        stop: Arc<AtomicBool>,
-    }
-    impl Drop for Guarded {
-        fn drop(&mut self) {
-            self.stop.store(true, Ordering::Relaxed);
-        }
-    }
-    impl hal::Hal for Guarded {
-        fn read(&mut self, s: &mut hal::LowState) -> Result<(), hal::HalError> {
-            self.hal.read(s)
-        }
-        fn write(&mut self, c: &hal::LowCommand) -> Result<(), hal::HalError> {
-            self.hal.write(c)
-        }
-    }
 }
 
 /// The DDS backend (the bridge's endpoint) against a simulator served as a G1 on DDS loopback
@@ -131,22 +112,28 @@ fn dds_backend_conforms() {
         }
     })
     .unwrap_or_else(|f| panic!("{f}"));
+}
 
-    struct Guarded {
-        hal: DdsHal,
-        stop: Arc<AtomicBool>,
+/// A backend whose server thread stops when it is dropped.
+#[cfg(all(any(feature = "shm", feature = "dds"), feature = "sim"))]
+struct Guarded<H> {
+    hal: H,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+#[cfg(all(any(feature = "shm", feature = "dds"), feature = "sim"))]
+impl<H> Drop for Guarded<H> {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
     }
-    impl Drop for Guarded {
-        fn drop(&mut self) {
-            self.stop.store(true, Ordering::Relaxed);
-        }
+}
+
+#[cfg(all(any(feature = "shm", feature = "dds"), feature = "sim"))]
+impl<H: hal::Hal> hal::Hal for Guarded<H> {
+    fn read(&mut self, s: &mut hal::LowState) -> Result<(), hal::HalError> {
+        self.hal.read(s)
     }
-    impl hal::Hal for Guarded {
-        fn read(&mut self, s: &mut hal::LowState) -> Result<(), hal::HalError> {
-            self.hal.read(s)
-        }
-        fn write(&mut self, c: &hal::LowCommand) -> Result<(), hal::HalError> {
-            self.hal.write(c)
-        }
+    fn write(&mut self, c: &hal::LowCommand) -> Result<(), hal::HalError> {
+        self.hal.write(c)
     }
 }

@@ -551,6 +551,51 @@ fn fixed<const N: usize>(s: &str, what: &str) -> Result<heapless::String<N>> {
         .map_err(|_| anyhow!("{what} `{s}` is longer than {N} bytes"))
 }
 
+/// Load an exported policy and check it was trained for `task`.
+pub fn load_policy(path: &Path, task: Task) -> Result<OnnxPolicy> {
+    let policy = OnnxPolicy::load(path, SessionOptions::default())?;
+    if policy.task() != task {
+        bail!(
+            "{} was trained for `{}`, not `{task}`",
+            path.display(),
+            policy.task()
+        );
+    }
+    Ok(policy)
+}
+
+/// The header of a run's log: the task, the policy and reference files by SHA-256, τ, the
+/// control period and the backend's name.
+pub fn log_meta(
+    task: Task,
+    policy: &Path,
+    tau_s: f64,
+    backend: &str,
+    reference: Option<&Path>,
+) -> Result<LogMeta> {
+    Ok(LogMeta {
+        task: fixed(task.name(), "task name")?,
+        policy_sha256: fixed(&sha256_hex(policy)?, "sha256")?,
+        tau_s,
+        control_dt_s: CONTROL_DT_S,
+        backend: fixed(backend, "backend name")?,
+        reference_sha256: match reference {
+            Some(p) => fixed(&sha256_hex(p)?, "sha256")?,
+            None => Default::default(),
+        },
+    })
+}
+
+/// A command's numbers as bits, motor by motor (q*, dq*, kp, kd, τ_ff): replay compares these.
+pub fn command_bits(c: &LowCommand) -> Vec<u32> {
+    c.motors
+        .iter()
+        .flat_map(|m| {
+            [m.q_target_rad, m.dq_target_rad_s, m.kp, m.kd, m.tau_ff_nm].map(f32::to_bits)
+        })
+        .collect()
+}
+
 /// Run the 30 Hz loop and log every tick (module docs).
 pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let reference = opts
@@ -559,14 +604,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         .map(motion::Reference::read_any)
         .transpose()?;
     let policy_name = opts.policy.display().to_string();
-    let mut policy = OnnxPolicy::load(&opts.policy, SessionOptions::default())?;
-    if policy.task() != opts.task {
-        bail!(
-            "{policy_name} was trained for `{}`, not `{}`",
-            policy.task(),
-            opts.task
-        );
-    }
+    let mut policy = load_policy(&opts.policy, opts.task)?;
     let (tau_s, tau_source) = resolve_tau(opts.tau_s, policy.metadata(), &policy_name)?;
     let ticks = match (opts.duration_s, opts.after_release_s) {
         (Some(d), _) => {
@@ -582,17 +620,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         BackendOptions::Sim => "sim",
         BackendOptions::Shm { .. } => "shm",
     };
-    let meta = LogMeta {
-        task: fixed(opts.task.name(), "task name")?,
-        policy_sha256: fixed(&sha256_hex(&opts.policy)?, "sha256")?,
+    let meta = log_meta(
+        opts.task,
+        &opts.policy,
         tau_s,
-        control_dt_s: CONTROL_DT_S,
-        backend: fixed(backend, "backend name")?,
-        reference_sha256: match &opts.reference {
-            Some(p) => fixed(&sha256_hex(p)?, "sha256")?,
-            None => Default::default(),
-        },
-    };
+        backend,
+        opts.reference.as_deref(),
+    )?;
     let (mut link, start) = match &opts.backend {
         BackendOptions::Sim => match &reference {
             Some(r) => (
@@ -776,14 +810,7 @@ pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>
             &mut policy,
             &mut rec,
         );
-        let bits = |c: &LowCommand| -> Vec<u32> {
-            c.motors
-                .iter()
-                .flat_map(|m| {
-                    [m.q_target_rad, m.dq_target_rad_s, m.kp, m.kd, m.tau_ff_nm].map(f32::to_bits)
-                })
-                .collect()
-        };
+        let bits = command_bits;
         if rec.safety != logged.safety
             || rec.command.mode != logged.command.mode
             || bits(&rec.command) != bits(&logged.command)

@@ -362,12 +362,8 @@ impl Supervisor {
         start |= op_rising & operator::START != 0;
         enable |= op_rising & operator::ENABLE != 0;
 
-        let base = |rec: &mut TickRecord| {
-            rec.tick = tick;
-            rec.t_ns = libm::round(tick as f64 * CONTROL_DT_S * 1e9) as u64;
-            rec.state = state.copied();
-            rec.estop = estop;
-            rec.operator = operator_bits;
+        // Without the policy: no observation, no action, no task report.
+        let idle = |rec: &mut TickRecord| {
             rec.task = None;
             rec.obs.clear();
             rec.action = [0.0; contract::ACTION_DIM];
@@ -397,12 +393,12 @@ impl Supervisor {
         }
         match self.phase {
             Phase::Damping(reason) => {
-                base(rec);
+                idle(rec);
                 rec.command = LowCommand::damping(answer, self.cfg.damping_kd);
                 rec.safety = Safety::Damping(reason);
             }
             Phase::Passive => {
-                base(rec);
+                idle(rec);
                 // Zero torque: every slot enabled with all gains and targets zero.
                 rec.command = LowCommand {
                     tick: answer,
@@ -412,7 +408,7 @@ impl Supervisor {
                 rec.safety = Safety::Passive;
             }
             Phase::Ramp { k } => {
-                base(rec);
+                idle(rec);
                 let n = self.cfg.ramp_ticks();
                 let k = k + 1;
                 rec.command = self.pose_command(answer, (k as f32 / n as f32).min(1.0));
@@ -424,7 +420,7 @@ impl Supervisor {
                 };
             }
             Phase::Hold => {
-                base(rec);
+                idle(rec);
                 rec.command = self.pose_command(answer, 1.0);
                 rec.safety = Safety::Hold;
             }
@@ -434,17 +430,18 @@ impl Supervisor {
                     .set_reference(reference.map(|t| anchor.targets(&t)));
                 self.controller
                     .tick(fresh_state, task_obs, false, policy, rec);
-                // The record's clock is the supervisor's; the observation's is the policy's.
-                rec.tick = tick;
-                rec.t_ns = libm::round(tick as f64 * CONTROL_DT_S * 1e9) as u64;
-                rec.state = state.copied();
-                rec.estop = estop;
-                rec.operator = operator_bits;
                 if let Safety::Damping(reason) = rec.safety {
                     self.phase = Phase::Damping(reason);
                 }
             }
         }
+        // The record's clock and inputs are the supervisor's (under the policy the
+        // observation's clock is the policy's).
+        rec.tick = tick;
+        rec.t_ns = libm::round(tick as f64 * CONTROL_DT_S * 1e9) as u64;
+        rec.state = state.copied();
+        rec.estop = estop;
+        rec.operator = operator_bits;
     }
 }
 
@@ -522,18 +519,23 @@ mod tests {
 
     /// Passive → Ramp → Hold → Policy through the remote; returns the next state tick.
     fn to_policy(sup: &mut Supervisor) -> u64 {
-        let mut t = 0;
-        step(sup, t, 0, |_| {});
-        t += 1;
-        step(sup, t, button::START, |_| {});
-        for _ in 0..DeployConfig::default().ramp_ticks() + 2 {
-            t += 1;
-            step(sup, t, 0, |_| {});
-        }
-        t += 1;
+        let t = to_hold(sup);
         step(sup, t, button::A, |_| {});
         assert_eq!(sup.phase(), Phase::Policy);
         t + 1
+    }
+
+    /// Passive → Ramp → Hold through the remote; returns the next state tick.
+    fn to_hold(sup: &mut Supervisor) -> u64 {
+        step(sup, 0, 0, |_| {});
+        step(sup, 1, button::START, |_| {});
+        let mut t = 2;
+        for _ in 0..DeployConfig::default().ramp_ticks() + 2 {
+            step(sup, t, 0, |_| {});
+            t += 1;
+        }
+        assert_eq!(sup.phase(), Phase::Hold);
+        t
     }
 
     #[test]
@@ -653,23 +655,14 @@ mod tests {
             // In Passive, in Hold (after the ramp) and under the policy.
             for phase in 0..3 {
                 let mut sup = supervisor();
-                let mut t = 0;
-                match phase {
+                let t = match phase {
                     0 => {
                         step(&mut sup, 0, 0, |_| {});
-                        t = 1;
+                        1
                     }
-                    1 => {
-                        step(&mut sup, 0, 0, |_| {});
-                        step(&mut sup, 1, button::START, |_| {});
-                        for k in 0..80 {
-                            step(&mut sup, 2 + k, 0, |_| {});
-                        }
-                        assert_eq!(sup.phase(), Phase::Hold);
-                        t = 82;
-                    }
-                    _ => t = to_policy(&mut sup).max(t),
-                }
+                    1 => to_hold(&mut sup),
+                    _ => to_policy(&mut sup),
+                };
                 let r = step(&mut sup, t, 0, fault);
                 assert_eq!(
                     r.safety,
@@ -783,15 +776,8 @@ mod tests {
             ControllerConfig::new(Task::Flat, 2.0),
             Some(([1.0, 2.0, 0.8], from_q)),
         );
-        let mut t = 0;
-        step(&mut sup, t, 0, |_| {});
-        t += 1;
-        step(&mut sup, t, button::START, |_| {});
-        for _ in 0..80 {
-            t += 1;
-            step(&mut sup, t, 0, |_| {});
-        }
-        step(&mut sup, t + 1, button::A, |s| {
+        let t = to_hold(&mut sup);
+        step(&mut sup, t, button::A, |s| {
             s.base.pelvis_in_world_m = [-3.0, 0.5, 0.75];
         });
         let got = sup.anchor();

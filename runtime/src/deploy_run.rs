@@ -21,14 +21,15 @@ use g1_model::CONTROL_DT_S;
 use g1_model::mjcf::Task;
 use hal::shm::ShmHal;
 use hal::{Hal, LowState};
-use policy_export::{NEED_LIN_VEL, NEED_PELVIS_POSITION, OnnxPolicy, SessionOptions};
+use policy_export::{NEED_LIN_VEL, NEED_PELVIS_POSITION, OnnxPolicy};
 
 use crate::app::{
-    ReferenceSampling, TauSource, controller_config, reference_targets, resolve_tau, sha256_hex,
+    ReferenceSampling, TauSource, command_bits, controller_config, load_policy, log_meta,
+    reference_targets, resolve_tau,
 };
 use crate::deploy::{DeployConfig, Phase, Supervisor};
 use crate::estimator::{BaseEstimator, EstimatorConfig};
-use crate::log::{DampingReason, LogMeta, LogWriter, Safety, TickRecord, operator};
+use crate::log::{DampingReason, LogWriter, Safety, TickRecord, operator};
 
 /// Settings of a deploy run.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,14 +141,7 @@ pub fn run(opts: &DeployOptions) -> Result<DeploySummary> {
         .map(motion::Reference::read_any)
         .transpose()?;
     let policy_name = opts.policy.display().to_string();
-    let mut policy = OnnxPolicy::load(&opts.policy, SessionOptions::default())?;
-    if policy.task() != opts.task {
-        bail!(
-            "{policy_name} was trained for `{}`, not `{}`",
-            policy.task(),
-            opts.task
-        );
-    }
+    let mut policy = load_policy(&opts.policy, opts.task)?;
     let unmet = unmet_needs(&policy.metadata().needs, opts.estimator);
     if !unmet.is_empty() {
         bail!(
@@ -161,20 +155,13 @@ pub fn run(opts: &DeployOptions) -> Result<DeploySummary> {
         bail!("--duration {}: must be a positive time", opts.policy_s);
     }
     let (tau_s, tau_source) = resolve_tau(opts.tau_s, policy.metadata(), &policy_name)?;
-    let meta = LogMeta {
-        task: heapless::String::try_from(opts.task.name())
-            .map_err(|_| anyhow!("task name too long"))?,
-        policy_sha256: heapless::String::try_from(sha256_hex(&opts.policy)?.as_str())
-            .map_err(|_| anyhow!("sha256"))?,
+    let meta = log_meta(
+        opts.task,
+        &opts.policy,
         tau_s,
-        control_dt_s: CONTROL_DT_S,
-        backend: heapless::String::try_from("g1").map_err(|_| anyhow!("backend name"))?,
-        reference_sha256: match &opts.reference {
-            Some(p) => heapless::String::try_from(sha256_hex(p)?.as_str())
-                .map_err(|_| anyhow!("sha256"))?,
-            None => Default::default(),
-        },
-    };
+        "g1",
+        opts.reference.as_deref(),
+    )?;
     let _bridge = if opts.spawn_bridge {
         let exe =
             std::env::current_exe().context("the runtime's own path (to start the bridge)")?;
@@ -365,16 +352,7 @@ pub fn replay(
         );
         let same = rec.safety == logged.safety
             && rec.command.mode == logged.command.mode
-            && rec
-                .command
-                .motors
-                .iter()
-                .zip(&logged.command.motors)
-                .all(|(a, b)| {
-                    [a.q_target_rad, a.dq_target_rad_s, a.kp, a.kd, a.tau_ff_nm].map(f32::to_bits)
-                        == [b.q_target_rad, b.dq_target_rad_s, b.kp, b.kd, b.tau_ff_nm]
-                            .map(f32::to_bits)
-                });
+            && command_bits(&rec.command) == command_bits(&logged.command);
         if !same {
             bail!(
                 "{}: tick {}: replayed command differs from the log (safety {:?} vs {:?})",

@@ -337,47 +337,10 @@ fn run(args: &RunArgs) -> Result<()> {
     let (task, scene) = app::task_and_scene(args.task, spec.as_ref())?;
     let policy = args.policy.clone().context("--policy is required")?;
     let log = args.log.clone().context("--log is required")?;
-    if let Backend::G1 = args.backend {
-        let link = if args.no_bridge {
-            args.link.clone()
-        } else {
-            format!("{}-{}", args.link, std::process::id())
-        };
-        let opts = runtime::deploy_run::DeployOptions {
-            task,
-            policy,
-            reference: args.reference.clone(),
-            tau_s: args.tau,
-            policy_s: args.duration.unwrap_or(app::DEFAULT_DURATION_S),
-            max_wait_s: args.max_wait,
-            interface: args.network_interface.clone(),
-            link,
-            spawn_bridge: !args.no_bridge,
-            estimator: !args.no_estimator,
-            keyboard: args.keyboard,
-            deploy: runtime::deploy::DeployConfig::default(),
-            log: log.clone(),
-        };
-        println!(
-            "runtime: `{task}` on a G1 over DDS ({}): zero torque until Start, ramp, hold until A (Select or B: e-stop)",
-            opts.interface
-        );
-        let s = runtime::deploy_run::run(&opts)?;
-        println!(
-            "runtime: {} ticks, τ = {} s ({}), policy enabled at tick {:?}",
-            s.ticks, s.tau_s, s.tau_source, s.enabled_at
-        );
-        match s.damping {
-            None => println!("  safety: running throughout"),
-            Some((tick, reason)) => println!("  safety: damping from tick {tick} ({reason:?})"),
-        }
-        println!("  log: {} ({} records)", log.display(), s.records);
-        return Ok(());
-    }
     let opts = RunOptions {
         backend: match args.backend {
             Backend::Sim => BackendOptions::Sim,
-            Backend::G1 => unreachable!("handled above"),
+            Backend::G1 => return run_g1(args, task, policy, log),
             Backend::Shm => BackendOptions::Shm {
                 link: args.link.clone(),
                 state_timeout: (!args.realtime)
@@ -419,6 +382,45 @@ fn run(args: &RunArgs) -> Result<()> {
     if let Some(v) = &s.verdict {
         println!("  {v}");
     }
+    Ok(())
+}
+
+/// `--backend g1`: the deploy loop through the DDS bridge.
+fn run_g1(args: &RunArgs, task: Task, policy: PathBuf, log: PathBuf) -> Result<()> {
+    let link = if args.no_bridge {
+        args.link.clone()
+    } else {
+        format!("{}-{}", args.link, std::process::id())
+    };
+    let opts = runtime::deploy_run::DeployOptions {
+        task,
+        policy,
+        reference: args.reference.clone(),
+        tau_s: args.tau,
+        policy_s: args.duration.unwrap_or(app::DEFAULT_DURATION_S),
+        max_wait_s: args.max_wait,
+        interface: args.network_interface.clone(),
+        link,
+        spawn_bridge: !args.no_bridge,
+        estimator: !args.no_estimator,
+        keyboard: args.keyboard,
+        deploy: runtime::deploy::DeployConfig::default(),
+        log: log.clone(),
+    };
+    println!(
+        "runtime: `{task}` on a G1 over DDS ({}): zero torque until Start, ramp, hold until A (Select or B: e-stop)",
+        opts.interface
+    );
+    let s = runtime::deploy_run::run(&opts)?;
+    println!(
+        "runtime: {} ticks, τ = {} s ({}), policy enabled at tick {:?}",
+        s.ticks, s.tau_s, s.tau_source, s.enabled_at
+    );
+    match s.damping {
+        None => println!("  safety: running throughout"),
+        Some((tick, reason)) => println!("  safety: damping from tick {tick} ({reason:?})"),
+    }
+    println!("  log: {} ({} records)", log.display(), s.records);
     Ok(())
 }
 
