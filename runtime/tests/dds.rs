@@ -289,8 +289,10 @@ fn remote_estop_and_overheating_damp_over_dds() {
     for (i, (remote, fault, reason)) in cases.into_iter().enumerate() {
         let (log, st) = (d.join(format!("t{i}.log")), d.join(format!("t{i}.json")));
         let mut args = vec![
+            // Long enough that a slow start-up (a cold first run) never ends the robot before
+            // the fault; the robot is stopped once the runtime is done.
             "--duration",
-            "12",
+            "60",
             "--gantry-until",
             "1000",
             "--remote",
@@ -306,21 +308,11 @@ fn remote_estop_and_overheating_damp_over_dds() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        finish(robot, Duration::from_secs(15));
+        // The robot keeps receiving the damping command for 2 s more, then stops (its counters
+        // are written every second).
+        finish(robot, Duration::from_secs(2));
         let recs = read_log(&log);
         let damp = first(&recs, |r| matches!(r.safety, Safety::Damping(_))).expect("damping");
-        if std::env::var("DDS_DEBUG").is_ok() {
-            for r in recs.iter().step_by(5) {
-                if let Some(st) = &r.state {
-                    eprintln!(
-                        "{} {:?} q={:?} z={:.3} tick={}",
-                        r.tick, r.safety, st.imu.quat_wxyz, st.base.pelvis_in_world_m[2], st.tick
-                    );
-                } else {
-                    eprintln!("{} {:?} none", r.tick, r.safety);
-                }
-            }
-        }
         assert_eq!(
             recs[damp as usize].safety,
             Safety::Damping(reason),
