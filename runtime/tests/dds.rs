@@ -165,8 +165,9 @@ fn the_runtime_drives_the_dds_g1_for_60_s_and_damps_when_it_dies() {
     assert!(!second.status.success(), "a second bridge started");
     let why = String::from_utf8_lossy(&second.stderr);
     assert!(why.contains("publisher(s) of rt/lowcmd"), "{why}");
-    // 60 s of policy after enable, then the robot dies.
-    std::thread::sleep(Duration::from_secs(62));
+    // 60 s of policy after enable (enable comes 4 s after the runtime's first command, itself
+    // a few seconds after its start on a cold machine), then the robot dies.
+    std::thread::sleep(Duration::from_secs(66));
     let _ = robot.kill();
     let _ = robot.wait();
     let killed = Instant::now();
