@@ -8,9 +8,13 @@
 
 #[path = "../build/rpath.rs"]
 mod rpath;
+#[path = "../build/test_data.rs"]
+mod test_data;
 
 fn main() {
     rpath::main();
+    // Which test data is present: tests of absent data are compiled as ignored, with the reason.
+    test_data::main();
     println!("cargo::rustc-check-cfg=cfg(tracc_ffmpeg)");
     println!("cargo:rerun-if-env-changed=PATH");
     let runs = |program: &str| {

@@ -29,6 +29,8 @@ mod tables;
 pub use tables::{BODIES, COLLIDERS, JOINTS, JointId};
 
 pub mod contract;
+#[cfg(feature = "std")]
+pub mod flags;
 pub mod kinematics;
 #[cfg(feature = "std")]
 pub mod mjcf;

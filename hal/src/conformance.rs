@@ -5,7 +5,7 @@
 //! accepted `write` (lockstep) or in real time.
 
 use crate::{Hal, HalError, LowCommand, LowState, Mode, MotorCommand};
-use g1_model::{JOINTS, NUM_JOINTS};
+use g1_model::{JOINTS, JointId, NUM_JOINTS};
 
 /// A failed conformance check.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -134,17 +134,92 @@ pub fn non_finite_command_is_refused<H: Hal>(h: &mut H) -> Result<(), Failure> {
     read(h, C).map(|_| ())
 }
 
-/// Damping (kp = 0) with the joints given an initial velocity slows them down.
+/// The motors the damping check sets moving: both elbows.
+const EXCITED: [usize; 2] = [JointId::LeftElbow as usize, JointId::RightElbow as usize];
+
+/// Damping (kp = 0) with the joints given an initial velocity slows them down, and damping
+/// every joint keeps the state finite and no joint faster than 20 rad/s.
+///
+/// The elbows are driven 0.6 rad past their measured angle with the stand-hold gains for 2
+/// control periods, so they move at ≥ 1 rad/s (checked: a backend that ignores commands fails
+/// here); then only they are damped (kp 0, kd 8) while the rest holds, so the robot stays up and
+/// nothing else moves them: over the first damped period their speed must drop below a quarter
+/// of the driven speed, and stay below half of it for 10 periods. (Measured on the in-process
+/// simulator: driven 4.6 rad/s; damped 0.6 rad/s in the first period, ≤ 1.4 after; with kd 0
+/// instead, 2.7 rad/s in the first period, so the check fails for a backend that drops kd.)
+/// Speeds are the mean over a control period (Δq / period): the sampled joint velocity of a
+/// lightly damped elbow rings at the physics rate. Last, 15 periods of damping on every joint.
 pub fn damping_holds_the_robot_still<H: Hal>(h: &mut H) -> Result<(), Failure> {
     const C: &str = "damping_holds_the_robot_still";
-    let mut s = read(h, C)?;
+    let write = |h: &mut H, cmd: &LowCommand| {
+        h.write(cmd).map_err(|e| Failure {
+            check: C,
+            what: "write failed",
+            error: Some(e),
+        })
+    };
+    let elbow_speed = |before: &LowState, after: &LowState| {
+        EXCITED
+            .iter()
+            .map(|&i| {
+                (after.motors[i].q_rad - before.motors[i].q_rad).abs()
+                    / g1_model::CONTROL_DT_S as f32
+            })
+            .fold(0.0f32, f32::max)
+    };
+    let s0 = read(h, C)?;
+    let mut push = hold_command(&s0);
+    for &i in &EXCITED {
+        push.motors[i].q_target_rad = s0.motors[i].q_rad + 0.6;
+    }
+    let (mut prev, mut s) = (s0, s0);
+    for _ in 0..2 {
+        push.tick = s.tick;
+        write(h, &push)?;
+        prev = s;
+        s = read(h, C)?;
+    }
+    let start_rad_s = elbow_speed(&prev, &s);
+    if start_rad_s.is_nan() || start_rad_s < 1.0 {
+        return Err(fail(
+            C,
+            "the elbows did not reach 1 rad/s when driven (the command was not applied)",
+        ));
+    }
+    let mut damp = hold_command(&s);
+    for &i in &EXCITED {
+        damp.motors[i] = MotorCommand {
+            q_target_rad: 0.0,
+            dq_target_rad_s: 0.0,
+            kp: 0.0,
+            kd: 8.0,
+            tau_ff_nm: 0.0,
+        };
+    }
+    for period in 0..10 {
+        damp.tick = s.tick;
+        write(h, &damp)?;
+        prev = s;
+        s = read(h, C)?;
+        if s.first_non_finite().is_some() {
+            return Err(fail(C, "state became non-finite under damping"));
+        }
+        let speed = elbow_speed(&prev, &s);
+        if period == 0 && (speed.is_nan() || speed >= 0.25 * start_rad_s) {
+            return Err(fail(
+                C,
+                "damping did not bring the elbows below a quarter of their speed in one period",
+            ));
+        }
+        if speed.is_nan() || speed >= 0.5 * start_rad_s {
+            return Err(fail(
+                C,
+                "the damped elbows sped up again past half their driven speed",
+            ));
+        }
+    }
     for _ in 0..15 {
-        h.write(&LowCommand::damping(s.tick, 8.0))
-            .map_err(|e| Failure {
-                check: C,
-                what: "write failed",
-                error: Some(e),
-            })?;
+        write(h, &LowCommand::damping(s.tick, 8.0))?;
         s = read(h, C)?;
         if s.first_non_finite().is_some() {
             return Err(fail(C, "state became non-finite under damping"));

@@ -371,6 +371,14 @@ impl Hal for DdsHal {
         if !cmd.is_finite() {
             return Err(HalError::InvalidCommand);
         }
+        self.publish_unchecked(cmd)
+    }
+}
+
+impl DdsHal {
+    /// Send a command **without** the finiteness check of [`Hal::write`]: fault injection only
+    /// (tests of the robot side, which must refuse it). A controller uses `write`.
+    pub fn publish_unchecked(&mut self, cmd: &LowCommand) -> Result<(), HalError> {
         let mut bytes = vec![0u8; 4 + LOW_CMD_PAYLOAD];
         let Some(out) = bytes.first_chunk_mut::<{ 4 + LOW_CMD_PAYLOAD }>() else {
             return Err(HalError::Backend);

@@ -7,6 +7,9 @@
 //!   from a state estimator;
 //! - [`Hal`]: one fallible `read` and one fallible `write` per tick into caller-owned buffers
 //!   (embedded-hal style), with a small `Copy` error type;
+//! - [`CommandGuard`]: the robot side's guard (servers, bridges): a command with a NaN or
+//!   infinity is refused and damping applied instead, and, in real time, a controller silent
+//!   for longer than the watchdog's bound is damped, all of it counted;
 //! - [`unitree`]: Unitree's CRC32 over the C layout of `LowCmd_` / `LowState_` (golden vectors);
 //! - backends in modules behind features: `sim` (feature `sim`: the MuJoCo world in-process,
 //!   the motor PD at 240 Hz) and `shm` (feature `shm`: another process over iceoryx2 shared
@@ -257,6 +260,144 @@ impl LowCommand {
     }
 }
 
+/// What the robot side's [`CommandGuard`] did with one control period's command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GuardEvent {
+    /// A fresh, finite command: applied.
+    Applied,
+    /// No fresh command, within the watchdog bound: the last command is applied again.
+    Repeated,
+    /// A fresh command with a NaN or infinity: refused, the damping command applied instead.
+    NonFinite,
+    /// The watchdog's bound passed without a fresh command: damping from this period on
+    /// (`periods`: periods since the last fresh command).
+    WatchdogTrip {
+        /// Control periods since the last fresh command.
+        periods: u32,
+    },
+    /// Still no fresh command after a trip: damping again.
+    Damping,
+}
+
+/// Counters of a [`CommandGuard`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct GuardStats {
+    /// Control periods guarded.
+    pub periods: u64,
+    /// Fresh finite commands applied.
+    pub applied: u64,
+    /// Fresh commands with a NaN or infinity, refused (damping applied instead).
+    pub non_finite: u64,
+    /// Times the watchdog tripped (no fresh command within its bound).
+    pub watchdog_trips: u64,
+    /// Periods damped by the watchdog (the trip's included).
+    pub watchdog_damped_periods: u64,
+    /// The period (0-based) of the last fresh command (`None`: none yet).
+    pub last_command_period: Option<u64>,
+    /// The period of the last watchdog trip (`None`: never).
+    pub last_trip_period: Option<u64>,
+    /// Most periods from the last fresh command to the trip that followed it.
+    pub max_periods_to_trip: u32,
+}
+
+/// The robot side's last line of defence between a controller and the motors (`no_std`,
+/// allocation-free): every control period it is given the fresh command, if one came, and
+/// returns the command to apply. A command with a NaN or infinity is refused and the damping
+/// command (kp 0, kd as configured) applied instead; with a watchdog bound, no fresh command for
+/// more than `bound` periods (the controller died, hung or lost its link) damps until a fresh
+/// command arrives again (a controller that comes back — restarted, or its link restored —
+/// commands again; it has its own watchdog on the states). Before the first command the robot
+/// is damped. Everything is counted ([`GuardStats`]) and each period's decision returned
+/// ([`GuardEvent`]) for the server to log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandGuard {
+    damping_kd: f32,
+    watchdog_periods: Option<u32>,
+    since_fresh: u32,
+    tripped: bool,
+    current: LowCommand,
+    stats: GuardStats,
+}
+
+impl CommandGuard {
+    /// A guard damping with `damping_kd` (N·m·s/rad), tripping after more than
+    /// `watchdog_periods` periods without a fresh command (`None`: no watchdog, e.g. a
+    /// lockstep server, which waits for each command and does not advance without one).
+    pub fn new(damping_kd: f32, watchdog_periods: Option<u32>) -> CommandGuard {
+        CommandGuard {
+            damping_kd,
+            watchdog_periods,
+            since_fresh: 0,
+            tripped: false,
+            current: LowCommand::damping(0, damping_kd),
+            stats: GuardStats::default(),
+        }
+    }
+
+    /// One control period: `fresh` is the command that arrived since the last period, if any.
+    /// Returns what happened and the command to apply now.
+    pub fn period(&mut self, fresh: Option<&LowCommand>) -> (GuardEvent, LowCommand) {
+        let period = self.stats.periods;
+        self.stats.periods += 1;
+        let event = match fresh {
+            Some(c) if c.is_finite() => {
+                self.current = *c;
+                self.since_fresh = 0;
+                self.tripped = false;
+                self.stats.applied += 1;
+                self.stats.last_command_period = Some(period);
+                GuardEvent::Applied
+            }
+            Some(c) => {
+                // A controller that sends garbage is not a controller that is gone: the
+                // watchdog restarts, the motors damp.
+                self.current = LowCommand::damping(c.tick, self.damping_kd);
+                self.since_fresh = 0;
+                self.stats.non_finite += 1;
+                self.stats.last_command_period = Some(period);
+                GuardEvent::NonFinite
+            }
+            None => {
+                self.since_fresh = self.since_fresh.saturating_add(1);
+                match self.watchdog_periods {
+                    // Armed by the first command: before it the robot is damped anyway.
+                    Some(bound)
+                        if self.stats.last_command_period.is_some() && self.since_fresh > bound =>
+                    {
+                        self.current = LowCommand::damping(self.current.tick, self.damping_kd);
+                        self.stats.watchdog_damped_periods += 1;
+                        if self.tripped {
+                            GuardEvent::Damping
+                        } else {
+                            self.tripped = true;
+                            self.stats.watchdog_trips += 1;
+                            self.stats.last_trip_period = Some(period);
+                            self.stats.max_periods_to_trip =
+                                self.stats.max_periods_to_trip.max(self.since_fresh);
+                            GuardEvent::WatchdogTrip {
+                                periods: self.since_fresh,
+                            }
+                        }
+                    }
+                    _ => GuardEvent::Repeated,
+                }
+            }
+        };
+        (event, self.current)
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> GuardStats {
+        self.stats
+    }
+
+    /// Whether the watchdog holds the robot damped now.
+    pub fn tripped(&self) -> bool {
+        self.tripped
+    }
+}
+
 /// The joint-level interface: one read and one write per tick, into caller-owned buffers.
 pub trait Hal {
     /// Fill `state` with the latest state. `Err(NoData)` if nothing new arrived.
@@ -280,6 +421,47 @@ mod tests {
         );
         assert_eq!(core::mem::size_of::<LowCommand>(), 8 + 4 + 29 * 20);
         assert_eq!(core::mem::align_of::<LowState>(), 8);
+    }
+
+    #[test]
+    fn the_command_guard_damps_non_finite_commands_and_a_silent_controller() {
+        let damped = |c: &LowCommand| c.motors.iter().all(|m| m.kp == 0.0 && m.kd == 8.0);
+        let mut g = CommandGuard::new(8.0, Some(3));
+        for _ in 0..5 {
+            let (e, c) = g.period(None);
+            assert_eq!(
+                e,
+                GuardEvent::Repeated,
+                "the watchdog arms at the first command"
+            );
+            assert!(damped(&c), "damped before the first command");
+        }
+        let mut good = LowCommand::damping(1, 1.0);
+        good.motors[0].kp = 40.0;
+        assert_eq!(g.period(Some(&good)), (GuardEvent::Applied, good));
+        let mut bad = good;
+        bad.motors[3].q_target_rad = f32::INFINITY;
+        let (e, c) = g.period(Some(&bad));
+        assert_eq!(e, GuardEvent::NonFinite);
+        assert!(damped(&c));
+        assert_eq!(g.period(Some(&good)).1, good);
+        for _ in 0..3 {
+            assert_eq!(g.period(None), (GuardEvent::Repeated, good));
+        }
+        let (e, c) = g.period(None);
+        assert_eq!(e, GuardEvent::WatchdogTrip { periods: 4 });
+        assert!(damped(&c) && g.tripped());
+        assert_eq!(g.period(None).0, GuardEvent::Damping);
+        let s = g.stats();
+        assert_eq!((s.applied, s.non_finite, s.watchdog_trips), (2, 1, 1));
+        assert_eq!(
+            (s.last_command_period, s.last_trip_period),
+            (Some(7), Some(11))
+        );
+        assert_eq!(s.watchdog_damped_periods, 2);
+        // A controller that comes back commands again.
+        assert_eq!(g.period(Some(&good)), (GuardEvent::Applied, good));
+        assert!(!g.tripped());
     }
 
     #[test]

@@ -571,10 +571,12 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
     fn the_real_clip_keeps_planted_feet_on_the_floor_or_the_box_top_in_box_jump() {
-        let Some(p) = crate::shared_motion("tennis_hmr4d_results.pt") else {
-            return;
-        };
+        let p = crate::shared_motion("tennis_hmr4d_results.pt");
         let (h, _) = crate::pt::read(&p, 30.0)
             .unwrap()
             .to_keypoints("tennis")

@@ -181,13 +181,35 @@ pub struct Skeleton {
     values: Vec<f64>,
 }
 
+/// Most channels a BVH joint has (three positions, three rotations).
+const MAX_JOINT_CHANNELS: usize = 6;
+
 /// Check the hierarchy's braces (bvh_anim 0.4.0 underflows on a stray `}`) and drop joint-name
 /// namespaces (`JOINT mixamorig:LeftArm` → `JOINT LeftArm`: bvh_anim splits names at `:`),
-/// keeping every line where it is.
+/// keeping every line where it is. Also bound what bvh_anim allocates from counts in the file
+/// before it reads what they count (found by fuzzing: `CHANNELS 4294967296` or `Frames:
+/// 99999999999` made it reserve 64 GB and abort): a `CHANNELS` count above 6 or other than the
+/// channels listed, and a `Frames` count whose values the file does not hold, are errors
+/// naming the line (`MOTION` for the frames). The sections are found as bvh_anim finds them:
+/// the hierarchy ends where the root's brace closes, keywords are split at whitespace and `:`.
 fn prepare(bytes: &[u8], name: &str) -> Result<Vec<u8>, MotionError> {
+    /// Where the scan is, after the hierarchy: bvh_anim's order of lines.
+    #[derive(PartialEq)]
+    enum After {
+        Hierarchy,
+        Motion,
+        Frames,
+        FrameTime,
+        Values,
+        /// bvh_anim refuses what follows: nothing to bound.
+        Refused,
+    }
     let mut out = Vec::with_capacity(bytes.len());
     let mut depth = 0usize;
+    let mut section = After::Hierarchy;
     let mut in_hierarchy = true;
+    let (mut channels, mut values) = (0usize, 0usize);
+    let mut frames = None::<(usize, usize)>;
     for (n, line) in bytes.split_inclusive(|&b| b == b'\n').enumerate() {
         let body = line.trim_ascii_start();
         let indent = &line[..line.len() - body.len()];
@@ -195,30 +217,99 @@ fn prepare(bytes: &[u8], name: &str) -> Result<Vec<u8>, MotionError> {
             .split(|b| b.is_ascii_whitespace())
             .next()
             .unwrap_or_default();
+        let mut keywords = body
+            .split(|&b| b.is_ascii_whitespace() || b == b':')
+            .filter(|t| !t.is_empty());
+        let keyword = keywords.next();
+        if !in_hierarchy {
+            section = match (section, keyword) {
+                (s, None) if s != After::Values => s,
+                (After::Motion, Some(k)) if k == b"MOTION" && body.trim_ascii() == b"MOTION" => {
+                    After::Frames
+                }
+                (After::Frames, Some(k)) if k == b"Frames" => {
+                    match keywords
+                        .next()
+                        .and_then(|t| std::str::from_utf8(t).ok()?.parse::<usize>().ok())
+                    {
+                        Some(count) => {
+                            frames = Some((count, n + 1));
+                            After::FrameTime
+                        }
+                        None => After::Refused,
+                    }
+                }
+                (After::FrameTime, Some(_)) => After::Values,
+                (After::Values, _) => {
+                    values += body
+                        .split(|b| b.is_ascii_whitespace())
+                        .filter(|t| !t.is_empty())
+                        .count();
+                    After::Values
+                }
+                _ => After::Refused,
+            };
+        }
         if in_hierarchy {
-            match first {
-                b"MOTION" => in_hierarchy = false,
+            match keyword.unwrap_or_default() {
                 b"{" => depth += 1,
                 b"}" => {
                     depth = depth.checked_sub(1).ok_or_else(|| {
                         format_error(name, format!("line {}", n + 1), "unbalanced `}`")
                     })?;
-                }
-                b"ROOT" | b"JOINT" => {
-                    let rest = body[first.len()..].trim_ascii();
-                    if let Some(colon) = rest.iter().rposition(|&b| b == b':') {
-                        out.extend_from_slice(indent);
-                        out.extend_from_slice(first);
-                        out.push(b' ');
-                        out.extend_from_slice(&rest[colon + 1..]);
-                        out.push(b'\n');
-                        continue;
+                    if depth == 0 {
+                        in_hierarchy = false;
+                        section = After::Motion;
                     }
+                }
+                b"CHANNELS" => {
+                    let count = keywords.next().unwrap_or_default();
+                    let listed = keywords.count();
+                    let declared = std::str::from_utf8(count)
+                        .ok()
+                        .and_then(|c| c.parse::<usize>().ok());
+                    if declared.is_none_or(|c| c > MAX_JOINT_CHANNELS || c != listed) {
+                        return Err(format_error(
+                            name,
+                            format!("line {}", n + 1),
+                            format!(
+                                "`CHANNELS {}` with {listed} channels listed (a joint has at most \
+                                 {MAX_JOINT_CHANNELS})",
+                                String::from_utf8_lossy(count)
+                            ),
+                        ));
+                    }
+                    channels += listed;
                 }
                 _ => {}
             }
+            if matches!(first, b"ROOT" | b"JOINT") {
+                let rest = body[first.len()..].trim_ascii();
+                if let Some(colon) = rest.iter().rposition(|&b| b == b':') {
+                    out.extend_from_slice(indent);
+                    out.extend_from_slice(first);
+                    out.push(b' ');
+                    out.extend_from_slice(&rest[colon + 1..]);
+                    out.push(b'\n');
+                    continue;
+                }
+            }
         }
         out.extend_from_slice(line);
+    }
+    if let Some((declared, line)) = frames
+        && channels
+            .checked_mul(declared)
+            .is_none_or(|want| want > values)
+    {
+        return Err(format_error(
+            name,
+            "MOTION",
+            format!(
+                "`Frames: {declared}` (line {line}) × {channels} channels, but the file holds \
+                 {values} values (truncated file?)"
+            ),
+        ));
     }
     Ok(out)
 }
@@ -1173,19 +1264,19 @@ mod tests {
         assert!(e.starts_with("junk.bvh: "), "{e}");
     }
 
-    fn fixture() -> Option<PathBuf> {
-        let p = fixture_path();
-        if p.is_none() {
-            eprintln!("note: the bvh_anim fixture clip is not found (set {FIXTURE_ENV}); skipped");
-        }
-        p
+    /// The fixture clip: tests that call this are compiled as ignored where the build found
+    /// none (`build/test_data.rs`).
+    fn fixture() -> PathBuf {
+        fixture_path().expect("the build found the bvh_anim fixture clip; it is gone")
     }
 
     #[test]
+    #[cfg_attr(
+        not(tracc_bvh_fixture),
+        ignore = "the bvh_anim 0.4.0 test clip is not in the cargo registry (set TRACC_BVH_FIXTURE)"
+    )]
     fn the_bundled_clip_stands_upright_on_the_floor() {
-        let Some(path) = fixture() else {
-            return;
-        };
+        let path = fixture();
         let k = read(&path, &BvhOptions::default()).unwrap();
         assert_eq!(k.frames.len(), 455);
         assert_eq!(k.fps, 30.0, "`Frame Time: 0.033333` is 30 fps");
@@ -1236,10 +1327,12 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(
+        not(tracc_bvh_fixture),
+        ignore = "the bvh_anim 0.4.0 test clip is not in the cargo registry (set TRACC_BVH_FIXTURE)"
+    )]
     fn the_bundled_clip_maps_its_joints_and_keeps_its_bones() {
-        let Some(path) = fixture() else {
-            return;
-        };
+        let path = fixture();
         let bytes = std::fs::read(&path).unwrap();
         let s = Skeleton::parse(&bytes, "fixture").unwrap();
         assert_eq!(s.joint_names().len(), 19);

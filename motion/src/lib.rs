@@ -365,6 +365,27 @@ impl Reference {
                 "a reference needs a positive frame rate and at least one frame",
             ));
         }
+        // The checksum only proves the body is what was written: a file written from NaN poses
+        // (or by another tool) is refused here, not where the tracker or the runtime samples it.
+        for (k, f) in r.frames.iter().enumerate() {
+            let fields: [(&str, &[f64]); 5] = [
+                ("pelvis_in_world_m", &f.pelvis_in_world_m),
+                ("pelvis_quat_wxyz", &f.pelvis_quat_wxyz),
+                ("q_rad", &f.q_rad),
+                ("dq_rad_s", &f.dq_rad_s),
+                ("bodies_in_world_m", f.bodies_in_world_m.as_flattened()),
+            ];
+            if let Some((field, _)) = fields
+                .iter()
+                .find(|(_, xs)| xs.iter().any(|x| !x.is_finite()))
+            {
+                return Err(format_error(
+                    name,
+                    format!("frame {k}"),
+                    format!("non-finite value in `{field}`"),
+                ));
+            }
+        }
         Ok(r)
     }
 
@@ -405,19 +426,18 @@ impl Reference {
 
 /// A file of `../shared/motion` for tests, or `None` (with a note) when it is absent.
 #[cfg(test)]
-pub(crate) fn shared_motion(file: &str) -> Option<std::path::PathBuf> {
+pub(crate) fn shared_motion(file: &str) -> std::path::PathBuf {
     let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/motion")
         .join(file);
-    if p.is_file() {
-        Some(p)
-    } else {
-        eprintln!(
-            "note: {} is absent; the real-clip test is skipped",
-            p.display()
-        );
-        None
-    }
+    // Tests that call this are compiled as ignored where the build found no clip
+    // (`build/test_data.rs`); a clip that vanished since is a failure, not a pass.
+    assert!(
+        p.is_file(),
+        "{} was present at build time and is gone",
+        p.display()
+    );
+    p
 }
 
 #[cfg(test)]

@@ -9,11 +9,18 @@
 //! (0, +0.195, −0.252) m. Grounding removes the vertical part and scene alignment
 //! ([`crate::align`]) the horizontal one; the `.pt` reader ([`crate::pt`]) has no such shift.
 
+use std::io::{Read, Seek};
 use std::path::Path;
 
 pub use crate::human::HumanMotion;
 use crate::smpl::NUM_JOINTS;
 use crate::{MotionError, format_error};
+
+/// Most bytes one array of a motion `.npz` may hold: the real clip's largest is 0.1 MB, an
+/// AMASS clip of 10 000 frames × 156 values 12 MB. Entries are read into memory up to this
+/// before npyz parses them, so neither a deflate bomb nor a header's counts make it allocate
+/// more.
+pub const MAX_ARRAY_BYTES: u64 = 64 << 20;
 
 /// A numeric array: its shape and its values in row-major order.
 struct Array {
@@ -21,24 +28,93 @@ struct Array {
     data: Vec<f64>,
 }
 
-fn array(
-    archive: &mut npyz::npz::NpzArchive<std::io::BufReader<std::fs::File>>,
+/// The dimensions of an `.npy` header's `'shape'` tuple, if it reads as one.
+fn header_shape(header: &[u8]) -> Option<Vec<u64>> {
+    let text = std::str::from_utf8(header).ok()?;
+    let at = text.find("'shape'").or_else(|| text.find("\"shape\""))?;
+    let rest = text.get(at + 7..)?;
+    let open = rest.find('(')?;
+    let close = open + rest.get(open..)?.find(')')?;
+    rest.get(open + 1..close)?
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+        .map(|d| d.parse().ok())
+        .collect()
+}
+
+/// Check an `.npy` entry's pre-header and shape against its size before npyz reads it: npyz
+/// 0.9.1 allocates the header length the file states (up to 4 GiB, found by fuzzing) and
+/// multiplies the dimensions unchecked (an overflow panic in debug builds). `None`: fine, or
+/// npyz's to refuse (bad magic, unknown version, a shape that does not read).
+fn npy_bounds(b: &[u8]) -> Option<String> {
+    if b.get(..6) != Some(&b"\x93NUMPY"[..]) {
+        return None;
+    }
+    let (len, at) = match b.get(6) {
+        Some(1) => (
+            usize::from(u16::from_le_bytes([*b.get(8)?, *b.get(9)?])),
+            10,
+        ),
+        Some(2 | 3) => {
+            let l = b.get(8..12)?;
+            (u32::from_le_bytes([l[0], l[1], l[2], l[3]]) as usize, 12)
+        }
+        _ => return None,
+    };
+    let Some(header) = b.get(at..at + len) else {
+        return Some(format!(
+            "a header of {len} bytes runs past the entry's {} bytes",
+            b.len()
+        ));
+    };
+    let data = (b.len() - at - len) as u64;
+    let dims = header_shape(header)?;
+    let elements = dims
+        .iter()
+        .filter(|&&d| d != 0)
+        .try_fold(1u64, |p, &d| p.checked_mul(d));
+    match elements {
+        Some(n) if n <= data => None,
+        _ => Some(format!(
+            "shape {dims:?} is larger than the {data} data bytes the entry holds"
+        )),
+    }
+}
+
+fn array<R: Read + Seek>(
+    archive: &mut npyz::npz::NpzArchive<R>,
     key: &str,
     name: &str,
 ) -> Result<Array, MotionError> {
     let err = |m: String| format_error(name, format!("`{key}`"), m);
-    let read = |archive: &mut npyz::npz::NpzArchive<_>| -> Result<Option<(Vec<usize>, npyz::Order, npyz::DType)>, MotionError> {
-        Ok(archive
-            .by_name(key)
-            .map_err(|e| err(e.to_string()))?
-            .map(|f| (f.shape().iter().map(|&d| d as usize).collect(), f.order(), f.dtype())))
+    if !archive.array_names().any(|n| n == key) {
+        return Err(err("missing".into()));
+    }
+    let bytes = {
+        let entry = archive
+            .zip_archive()
+            .by_name(&npyz::npz::file_name_from_array_name(key))
+            .map_err(|e| err(e.to_string()))?;
+        let mut bytes = Vec::with_capacity(entry.size().min(MAX_ARRAY_BYTES) as usize);
+        entry
+            .take(MAX_ARRAY_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| err(e.to_string()))?;
+        if bytes.len() as u64 > MAX_ARRAY_BYTES {
+            return Err(err(format!(
+                "more than {MAX_ARRAY_BYTES} bytes (not a motion clip's array)"
+            )));
+        }
+        bytes
     };
-    let (shape, order, dtype) = read(archive)?.ok_or_else(|| err("missing".into()))?;
-    let file = archive
-        .by_name(key)
-        .map_err(|e| err(e.to_string()))?
-        .ok_or_else(|| err("missing".into()))?;
-    let descr = dtype.descr();
+    if let Some(m) = npy_bounds(&bytes) {
+        return Err(err(m));
+    }
+    let file = npyz::NpyFile::new(&bytes[..]).map_err(|e| err(e.to_string()))?;
+    let shape: Vec<usize> = file.shape().iter().map(|&d| d as usize).collect();
+    let order = file.order();
+    let descr = file.dtype().descr();
     let raw: Vec<f64> = match descr.trim_matches('\'') {
         "<f4" => file
             .into_vec::<f32>()
@@ -61,6 +137,7 @@ fn array(
             .collect(),
         other => return Err(err(format!("unsupported dtype {other}"))),
     };
+    // Bounded by the entry's size (`npy_bounds`), so the product does not overflow.
     let n: usize = shape.iter().product();
     if raw.len() != n {
         return Err(err(format!(
@@ -90,8 +167,23 @@ fn array(
 /// Read an AMASS-style `.npz`; bad files are refused naming the file and the key.
 pub fn read(path: &Path) -> Result<HumanMotion, MotionError> {
     let name = path.display().to_string();
-    let mut archive = npyz::npz::NpzArchive::open(path)
+    let archive = npyz::npz::NpzArchive::open(path)
         .map_err(|e| format_error(&name, "archive", format!("not a readable .npz: {e}")))?;
+    from_archive(archive, &name)
+}
+
+/// Like [`read`], from the file's bytes; `name` is used in errors.
+pub fn from_bytes(bytes: &[u8], name: &str) -> Result<HumanMotion, MotionError> {
+    let archive = npyz::npz::NpzArchive::new(std::io::Cursor::new(bytes))
+        .map_err(|e| format_error(name, "archive", format!("not a readable .npz: {e}")))?;
+    from_archive(archive, name)
+}
+
+fn from_archive<R: Read + Seek>(
+    mut archive: npyz::npz::NpzArchive<R>,
+    name: &str,
+) -> Result<HumanMotion, MotionError> {
+    let name = name.to_string();
     let poses = array(&mut archive, "poses", &name)?;
     let trans = array(&mut archive, "trans", &name)?;
     let betas = array(&mut archive, "betas", &name)?;
@@ -177,10 +269,12 @@ mod tests {
     use crate::smpl;
 
     #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
     fn reads_the_real_gvhmr_clip_and_its_column_major_translation() {
-        let Some(path) = crate::shared_motion("tennis_hmr4d_results.npz") else {
-            return;
-        };
+        let path = crate::shared_motion("tennis_hmr4d_results.npz");
         let m = read(&path).unwrap();
         assert_eq!(m.rotations_aa.len(), 312);
         assert_eq!(m.fps, 30.0);
@@ -229,13 +323,22 @@ mod tests {
         std::fs::write(&junk, b"not a zip").unwrap();
         let e = read(&junk).unwrap_err().to_string();
         assert!(e.contains("junk.npz") && e.contains("archive"), "{e}");
-        if let Some(real) = crate::shared_motion("tennis_hmr4d_results.npz") {
-            let bytes = std::fs::read(real).unwrap();
-            let cut = dir.join("cut.npz");
-            std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-            let e = read(&cut).unwrap_err().to_string();
-            assert!(e.contains("cut.npz"), "{e}");
-        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
+    fn the_real_clip_cut_in_half_is_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("tracc-npz-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bytes = std::fs::read(crate::shared_motion("tennis_hmr4d_results.npz")).unwrap();
+        let cut = dir.join("cut.npz");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let e = read(&cut).unwrap_err().to_string();
+        assert!(e.contains("cut.npz"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -244,10 +244,12 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
     fn reads_the_real_gvhmr_clip_with_its_column_major_translation() {
-        let Some(path) = crate::shared_motion("tennis_hmr4d_results.pt") else {
-            return;
-        };
+        let path = crate::shared_motion("tennis_hmr4d_results.pt");
         let m = read(&path, 30.0).unwrap();
         assert_eq!(m.rotations_aa.len(), 312);
         assert_eq!(m.transl_m.len(), 312);
@@ -285,13 +287,13 @@ mod tests {
     /// the original (R: Y-up → Z-up), (0, +0.195, −0.252) m. Grounding removes the vertical
     /// part; the keypoints then agree up to the constant horizontal shift.
     #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
     fn the_pt_and_the_npz_of_the_same_clip_agree_up_to_the_exports_pelvis_shift() {
-        let (Some(pt), Some(npz)) = (
-            crate::shared_motion("tennis_hmr4d_results.pt"),
-            crate::shared_motion("tennis_hmr4d_results.npz"),
-        ) else {
-            return;
-        };
+        let pt = crate::shared_motion("tennis_hmr4d_results.pt");
+        let npz = crate::shared_motion("tennis_hmr4d_results.npz");
         let a = read(&pt, 30.0).unwrap();
         let b = crate::npz::read(&npz).unwrap();
         assert_eq!(a.betas, b.betas);
@@ -333,10 +335,12 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
     fn with_the_neutral_smpl_skeleton_the_lowest_joint_sits_at_about_0_205_m() {
-        let Some(path) = crate::shared_motion("tennis_hmr4d_results.pt") else {
-            return;
-        };
+        let path = crate::shared_motion("tennis_hmr4d_results.pt");
         let m = read(&path, 30.0).unwrap();
         let lowest_y_m = m
             .rotations_aa
@@ -363,17 +367,27 @@ mod tests {
         let e = read(&dir.join("absent.pt"), 30.0).unwrap_err();
         assert!(matches!(e, MotionError::Io { .. }), "{e}");
         assert!(e.to_string().contains("absent.pt"), "{e}");
-        if let Some(real) = crate::shared_motion("tennis_hmr4d_results.pt") {
-            let bytes = std::fs::read(&real).unwrap();
-            for (what, len) in [("half", bytes.len() / 2), ("tail", bytes.len() - 100)] {
-                let cut = dir.join(format!("cut-{what}.pt"));
-                std::fs::write(&cut, &bytes[..len]).unwrap();
-                let e = read(&cut, 30.0).unwrap_err().to_string();
-                assert!(e.contains(&format!("cut-{what}.pt")), "{e}");
-            }
-            let e = read(&real, 0.0).unwrap_err().to_string();
-            assert!(e.contains("fps"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
+    fn the_real_clip_cut_short_or_read_at_0_fps_is_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("tracc-pt-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let real = crate::shared_motion("tennis_hmr4d_results.pt");
+        let bytes = std::fs::read(&real).unwrap();
+        for (what, len) in [("half", bytes.len() / 2), ("tail", bytes.len() - 100)] {
+            let cut = dir.join(format!("cut-{what}.pt"));
+            std::fs::write(&cut, &bytes[..len]).unwrap();
+            let e = read(&cut, 30.0).unwrap_err().to_string();
+            assert!(e.contains(&format!("cut-{what}.pt")), "{e}");
         }
+        let e = read(&real, 0.0).unwrap_err().to_string();
+        assert!(e.contains("fps"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

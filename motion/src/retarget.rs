@@ -1755,19 +1755,16 @@ pub(crate) mod tests {
     }
 
     #[test]
+    #[cfg_attr(
+        not(tracc_shared_motion),
+        ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+    )]
     fn the_real_gvhmr_clip_retargets_within_the_quality_bounds() {
-        let p = std::path::Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/motion/tennis_hmr4d_results.npz"
-        ));
-        if !p.is_file() {
-            eprintln!(
-                "note: {} is absent; the real-clip test is skipped",
-                p.display()
-            );
-            return;
-        }
-        let (k, _) = crate::npz::read(p).unwrap().to_keypoints("tennis").unwrap();
+        let p = crate::shared_motion("tennis_hmr4d_results.npz");
+        let (k, _) = crate::npz::read(&p)
+            .unwrap()
+            .to_keypoints("tennis")
+            .unwrap();
         let rt = retarget(&k, None, &Settings::default(), |_, _| {}).unwrap();
         let rep = Report::of_retarget(&rt);
         eprintln!("{}", rep.table());

@@ -103,4 +103,10 @@ int tracc_contact_force(const mjModel* m, const mjData* d, int id, mjtNum result
   TRACC_GUARD(mj_contactForce(m, d, id, result));
 }
 
+int tracc_load_xml(const char* filename, const mjVFS* vfs, char* error, int error_sz,
+                   mjModel** out) {
+  *out = NULL;
+  TRACC_GUARD(*out = mj_loadXML(filename, vfs, error, error_sz));
+}
+
 int tracc_raise_error_for_test(const char* msg) { TRACC_GUARD(mju_error("%s", msg)); }

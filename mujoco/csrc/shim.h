@@ -31,6 +31,11 @@ int tracc_set_state(const mjModel* m, mjData* d, const mjtNum* state, int sig);
 int tracc_jac_body(const mjModel* m, const mjData* d, mjtNum* jacp, mjtNum* jacr, int body);
 int tracc_jac_site(const mjModel* m, const mjData* d, mjtNum* jacp, mjtNum* jacr, int site);
 int tracc_contact_force(const mjModel* m, const mjData* d, int id, mjtNum result[6]);
+// mj_loadXML under a recovery point: compile errors come back in `error` with *out NULL and
+// return 0 (MuJoCo's own path); a fatal error raised while loading (e.g. an allocation that
+// fails) returns 1 instead of aborting the process (what it had allocated is leaked).
+int tracc_load_xml(const char* filename, const mjVFS* vfs, char* error, int error_sz,
+                   mjModel** out);
 // Raise a MuJoCo fatal error inside a guarded call (used by tests of the recovery path).
 int tracc_raise_error_for_test(const char* msg);
 

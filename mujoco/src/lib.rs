@@ -292,15 +292,19 @@ impl Model {
         let name = path.display().to_string();
         let c = CString::new(name.clone()).map_err(|_| Error::Nul(name.clone()))?;
         let mut err = [0 as std::os::raw::c_char; 1024];
-        // SAFETY: valid C string, no VFS, error buffer of the stated size.
-        let ptr = unsafe {
-            sys::mj_loadXML(
+        let mut ptr = std::ptr::null_mut();
+        // SAFETY: valid C string, no VFS, error buffer of the stated size; the shim guards the
+        // load with a recovery point.
+        guard("mj_loadXML", unsafe {
+            sys::tracc_load_xml(
                 c.as_ptr(),
                 std::ptr::null(),
                 err.as_mut_ptr(),
                 err.len() as i32,
+                &mut ptr,
             )
-        };
+        })
+        .map_err(|e| Self::fatal_load(e, &name))?;
         Self::wrap(ptr, &err, name)
     }
 
@@ -313,20 +317,40 @@ impl Model {
             source_name: source_name.into(),
             message: "model text larger than 2 GiB".into(),
         })?;
+        let mut ptr = std::ptr::null_mut();
         // SAFETY: the VFS is initialised before use and deleted after; the buffer outlives
-        // mj_addBufferVFS (which copies it); the error buffer has the stated size.
-        let ptr = unsafe {
+        // mj_addBufferVFS (which copies it); the error buffer has the stated size. The shim
+        // guards the load with a recovery point (a fatal error returns 1).
+        let loaded = unsafe {
             sys::mj_defaultVFS(&mut vfs);
             let added = sys::mj_addBufferVFS(&mut vfs, file.as_ptr(), bytes.as_ptr().cast(), len);
-            let ptr = if added == 0 {
-                sys::mj_loadXML(file.as_ptr(), &vfs, err.as_mut_ptr(), err.len() as i32)
+            let loaded = if added == 0 {
+                sys::tracc_load_xml(
+                    file.as_ptr(),
+                    &vfs,
+                    err.as_mut_ptr(),
+                    err.len() as i32,
+                    &mut ptr,
+                )
             } else {
-                std::ptr::null_mut()
+                0
             };
             sys::mj_deleteVFS(&mut vfs);
-            ptr
+            loaded
         };
+        guard("mj_loadXML", loaded).map_err(|e| Self::fatal_load(e, source_name))?;
         Self::wrap(ptr, &err, source_name.into())
+    }
+
+    /// A fatal error while loading, as a load error naming the source.
+    fn fatal_load(e: Error, source_name: &str) -> Error {
+        match e {
+            Error::Fatal { message, .. } => Error::Load {
+                source_name: source_name.into(),
+                message: format!("MuJoCo fatal error while loading: {message}"),
+            },
+            other => other,
+        }
     }
 
     fn wrap(
@@ -1078,6 +1102,34 @@ mod tests {
         let m = pendulum();
         let mut d = Data::new(&m).expect("data");
         d.step().expect("step after a recovered error");
+    }
+
+    /// An engine error while loading (an allocation the compiler cannot make) comes back as a
+    /// load error naming the source, from text and from a file, and the process goes on.
+    /// `mj_loadXML` now runs under the shim's recovery point like every other call; with
+    /// MuJoCo 4.0.1 the compiler itself catches this error into its error buffer, so the
+    /// recovery point is the second line of defence (no model was found that reaches it).
+    #[test]
+    fn an_engine_error_while_loading_is_a_named_load_error() {
+        let xml = r#"<mujoco><size memory="1000000G"/><worldbody><body><freejoint/><geom size="0.1"/></body></worldbody></mujoco>"#;
+        let Err(e) = Model::from_xml_str(xml) else {
+            panic!("a model that cannot be allocated was accepted")
+        };
+        assert!(
+            matches!(&e, Error::Load { source_name, message } if source_name == "<string>" && message.contains("allocate")),
+            "{e}"
+        );
+        let dir = std::env::temp_dir().join(format!("tracc-mj-load-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("huge.xml");
+        std::fs::write(&file, xml).unwrap();
+        let Err(e) = Model::from_xml_file(&file) else {
+            panic!("a model that cannot be allocated was accepted")
+        };
+        assert!(e.to_string().contains("huge.xml"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+        let m = pendulum();
+        Data::new(&m).expect("MuJoCo still works");
     }
 
     #[test]

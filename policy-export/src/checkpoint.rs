@@ -258,23 +258,20 @@ impl Checkpoint {
                 "differs from this build's observation layout".into(),
             ));
         }
-        let parse_f64 =
-            |k: &str, s: &str| s.trim().parse::<f64>().map_err(|e| err(k, e.to_string()));
-        let ponr_window_s = match meta.get("tracc.ponr_window_s") {
-            None => None,
-            Some(s) => {
-                let (a, b) = s
-                    .split_once(',')
-                    .ok_or_else(|| err("tracc.ponr_window_s", format!("`{s}` is not `min,max`")))?;
-                Some((
-                    parse_f64("tracc.ponr_window_s", a)?,
-                    parse_f64("tracc.ponr_window_s", b)?,
-                ))
-            }
-        };
+        // Release times: finite, ≥ 0, the window ordered (a `NaN` would parse as `f64`).
+        let ponr_window_s = meta
+            .get("tracc.ponr_window_s")
+            .map(|s| {
+                g1_model::flags::window_s(s)
+                    .map_err(|e| err("tracc.ponr_window_s", format!("`{s}`: {e}")))
+            })
+            .transpose()?;
         let tau_star_s = meta
             .get("tracc.tau_star_s")
-            .map(|s| parse_f64("tracc.tau_star_s", s))
+            .map(|s| {
+                g1_model::flags::non_negative_s(s)
+                    .map_err(|e| err("tracc.tau_star_s", format!("`{s}`: {e}")))
+            })
             .transpose()?;
         let extra = meta
             .iter()

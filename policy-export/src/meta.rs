@@ -80,6 +80,9 @@ pub enum MetaError {
         /// Its value.
         value: String,
     },
+    /// The bytes are not an ONNX model (protobuf `ModelProto`).
+    #[error("not an ONNX model: {0}")]
+    NotOnnx(String),
     /// A value differs from this build.
     #[error("{key} differs: file has {found}, this build expects {expected}")]
     Mismatch {
@@ -175,9 +178,11 @@ impl PolicyMetadata {
                 .map(|t| t.parse().map_err(|_| bad(k, &v)))
                 .collect()
         };
+        // The format first: a file without it is not a tracc policy, and says so.
+        let format = req("tracc.format")?;
         let version = req("tracc.layout_version")?;
         Ok(PolicyMetadata {
-            format: req("tracc.format")?,
+            format,
             layout_version: version
                 .parse()
                 .map_err(|_| bad("tracc.layout_version", &version))?,
@@ -198,21 +203,18 @@ impl PolicyMetadata {
                 let v = req("tracc.tilt_rule")?;
                 TiltRule::parse(&v).ok_or_else(|| bad("tracc.tilt_rule", &v))?
             },
+            // Times the runtime releases at: finite, ≥ 0, the window ordered (a `NaN` would parse).
             ponr_window_s: match get("tracc.ponr_window_s") {
                 None => None,
-                Some(v) => {
-                    let (a, b) = v
-                        .split_once(',')
-                        .ok_or_else(|| bad("tracc.ponr_window_s", &v))?;
-                    Some((
-                        a.parse().map_err(|_| bad("tracc.ponr_window_s", &v))?,
-                        b.parse().map_err(|_| bad("tracc.ponr_window_s", &v))?,
-                    ))
-                }
+                Some(v) => Some(
+                    g1_model::flags::window_s(&v).map_err(|_| bad("tracc.ponr_window_s", &v))?,
+                ),
             },
             tau_star_s: match get("tracc.tau_star_s") {
                 None => None,
-                Some(v) => Some(v.parse().map_err(|_| bad("tracc.tau_star_s", &v))?),
+                Some(v) => Some(
+                    g1_model::flags::non_negative_s(&v).map_err(|_| bad("tracc.tau_star_s", &v))?,
+                ),
             },
             needs: match get("tracc.needs") {
                 Some(v) => v
@@ -227,6 +229,24 @@ impl PolicyMetadata {
                     needs_of(&Layout::new(task))
                 }
             },
+        })
+    }
+
+    /// Read the metadata of a policy file's bytes without ONNX Runtime: decode the ONNX
+    /// `ModelProto` (protobuf; nesting and lengths are bounded by rust-protobuf and the input)
+    /// and parse its `metadata_props` ([`PolicyMetadata::from_props`]; of a key given twice the
+    /// first counts). Only the metadata is read, not checked ([`PolicyMetadata::check`]) and not
+    /// the graph: [`crate::OnnxPolicy::load`] stays the runtime's check of a file.
+    pub fn from_onnx_bytes(bytes: &[u8]) -> Result<PolicyMetadata, MetaError> {
+        use onnx_protobuf::Message;
+        let model = onnx_protobuf::ModelProto::parse_from_bytes(bytes)
+            .map_err(|e| MetaError::NotOnnx(e.to_string()))?;
+        PolicyMetadata::from_props(|k| {
+            model
+                .metadata_props
+                .iter()
+                .find(|p| p.key == k)
+                .map(|p| p.value.clone())
         })
     }
 
@@ -365,6 +385,60 @@ mod tests {
         })
         .unwrap_err();
         assert!(bad.to_string().contains("tracc.tilt_rule"), "{bad}");
+    }
+
+    /// Release times the runtime would use must be finite and ordered: a `NaN` parses as `f64`.
+    #[test]
+    fn non_finite_or_unordered_release_times_are_refused_by_key() {
+        let m = PolicyMetadata::for_task(Task::Handstand, Some((2.5, 2.8)), Some(6.7));
+        let props = m.to_props();
+        for (key, value) in [
+            ("tracc.tau_star_s", "NaN"),
+            ("tracc.tau_star_s", "inf"),
+            ("tracc.tau_star_s", "-1"),
+            ("tracc.ponr_window_s", "NaN,2.8"),
+            ("tracc.ponr_window_s", "2.8,2.5"),
+            ("tracc.ponr_window_s", "2.5,inf"),
+        ] {
+            let e = PolicyMetadata::from_props(|k| {
+                if k == key {
+                    Some(value.into())
+                } else {
+                    props.iter().find(|(kk, _)| kk == k).map(|(_, v)| v.clone())
+                }
+            })
+            .expect_err(value);
+            assert!(e.to_string().contains(key), "{key} = {value}: {e}");
+        }
+    }
+
+    #[test]
+    fn onnx_metadata_reads_without_onnx_runtime() {
+        use onnx_protobuf::{Message, ModelProto, StringStringEntryProto};
+        assert!(matches!(
+            PolicyMetadata::from_onnx_bytes(b"\xff\xff"),
+            Err(MetaError::NotOnnx(_))
+        ));
+        // An empty message is a model without metadata.
+        assert!(matches!(
+            PolicyMetadata::from_onnx_bytes(b""),
+            Err(MetaError::Missing(_))
+        ));
+        let m = PolicyMetadata::for_task(Task::BoxJump, Some((2.0, 2.6)), None);
+        let model = ModelProto {
+            metadata_props: m
+                .to_props()
+                .into_iter()
+                .map(|(key, value)| StringStringEntryProto {
+                    key,
+                    value,
+                    ..Default::default()
+                })
+                .collect(),
+            ..Default::default()
+        };
+        let bytes = model.write_to_bytes().expect("encodes");
+        assert_eq!(PolicyMetadata::from_onnx_bytes(&bytes), Ok(m));
     }
 
     #[test]

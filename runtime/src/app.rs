@@ -13,6 +13,12 @@
 //!   runtime's physics, the task layer at physics rate, sensors current at every read;
 //! - [`run`]: the 30 Hz loop against the in-process world (lockstep, deterministic) or shared
 //!   memory, logging every tick; the sim backend's task layer reports after every tick;
+//!   [`run_on`] is the same loop over any [`RobotLink`] (tests inject faults through one).
+//!   Nothing the link does wrong is swallowed: a read error, a task block of the wrong size or
+//!   with a NaN, a refused command are counted ([`FaultCounts`]), logged per tick
+//!   ([`TickRecord::link_faults`]) and damp the controller; an e-stop ([`EStopInput`]: a
+//!   signal, the operator's key) damps it and ends the run after [`ESTOP_TAIL_TICKS`] ticks of
+//!   damping; a run that ends cleanly writes the log's trailer;
 //! - [`replay`]: re-run the controller on a log's states and verify every command bit for bit;
 //! - [`evaluate_log`]: a run's verdict — Table IV success, survival, when the hold was met —
 //!   from its log alone (the rule is documented there).
@@ -20,6 +26,8 @@
 use std::fmt;
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -37,8 +45,8 @@ use task::{Event, TaskSpec, TaskState, TaskTracker};
 
 use crate::controller::{Controller, ControllerConfig};
 use crate::log::{
-    DampingReason, EVENT_NAMES, LogMeta, LogWriter, Safety, TaskReport, TickRecord,
-    decode_header_versioned, records_of_version,
+    DampingReason, EVENT_NAMES, LogEnd, LogMeta, LogWriter, Safety, TaskReport, TickRecord,
+    decode_header_versioned, link_fault, records_of_version,
 };
 
 /// The reference-motion crate of this module's signatures ([`reference_state`],
@@ -382,6 +390,192 @@ impl fmt::Display for TaskVerdict {
     }
 }
 
+/// Ticks of damping a run still sends after an e-stop before it ends (1 s at 30 Hz): the
+/// robot side sees the damping command, not a silent link.
+pub const ESTOP_TAIL_TICKS: u64 = 30;
+
+/// A run's e-stop input: a flag set by SIGINT/SIGTERM or the operator's key (`None`: no source,
+/// an in-process run driven by a test).
+#[derive(Debug, Clone, Default)]
+pub struct EStopInput(pub Option<Arc<AtomicBool>>);
+
+impl EStopInput {
+    /// An input on `flag`.
+    pub fn on(flag: Arc<AtomicBool>) -> EStopInput {
+        EStopInput(Some(flag))
+    }
+
+    /// Whether the e-stop is requested now.
+    pub fn requested(&self) -> bool {
+        self.0.as_ref().is_some_and(|f| f.load(Ordering::SeqCst))
+    }
+}
+
+impl PartialEq for EStopInput {
+    /// The same source.
+    fn eq(&self, other: &EStopInput) -> bool {
+        match (&self.0, &other.0) {
+            (None, None) => true,
+            (Some(a), Some(b)) => Arc::ptr_eq(a, b),
+            _ => false,
+        }
+    }
+}
+
+/// Why a task block was not usable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskBlockFault {
+    /// It has `got` values; the task's layout has `want`.
+    Size {
+        /// Values published.
+        got: u32,
+        /// Values of the layout's task block.
+        want: u32,
+    },
+    /// Value `index` is a NaN or infinity.
+    NonFinite {
+        /// Index in the block.
+        index: u32,
+    },
+    /// The task layer failed to produce it.
+    Unavailable,
+}
+
+impl fmt::Display for TaskBlockFault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TaskBlockFault::Size { got, want } => {
+                write!(
+                    f,
+                    "the task block has {got} values, the task's layout {want}"
+                )
+            }
+            TaskBlockFault::NonFinite { index } => {
+                write!(f, "task block value {index} is not finite")
+            }
+            TaskBlockFault::Unavailable => write!(f, "the task layer produced no task block"),
+        }
+    }
+}
+
+/// What a [`RobotLink`] read gave.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LinkRead {
+    /// The state read (`Err(NoData)`: no fresh state; any other error: the backend failed).
+    pub state: std::result::Result<(), HalError>,
+    /// The task block (copied into the caller's buffer when `Ok`).
+    pub task_block: std::result::Result<(), TaskBlockFault>,
+}
+
+/// A backend as the run loop sees it: the state with its task block, the command, and (the
+/// in-process simulation) the task layer.
+pub trait RobotLink {
+    /// Read the newest state into `state` and the task block observed with it into
+    /// `task_block` (the task layout's size).
+    fn read(&mut self, state: &mut LowState, task_block: &mut [f32]) -> LinkRead;
+    /// Send a command.
+    fn write(&mut self, cmd: &LowCommand) -> std::result::Result<(), HalError>;
+    /// The task layer's report after the command just written (`None`: no task layer).
+    fn report(&self) -> Option<TaskReport> {
+        None
+    }
+    /// The task layer's verdict at the end (`None`: no task layer).
+    fn verdict(&self, _task: Task) -> Option<TaskVerdict> {
+        None
+    }
+}
+
+impl RobotLink for SimRobot {
+    fn read(&mut self, state: &mut LowState, task_block: &mut [f32]) -> LinkRead {
+        LinkRead {
+            state: Hal::read(self, state),
+            task_block: self
+                .tracker()
+                .write_block(task_block)
+                .map_err(|_| TaskBlockFault::Unavailable),
+        }
+    }
+
+    fn write(&mut self, cmd: &LowCommand) -> std::result::Result<(), HalError> {
+        Hal::write(self, cmd)
+    }
+
+    fn report(&self) -> Option<TaskReport> {
+        Some(task_report(self.tracker().state()))
+    }
+
+    fn verdict(&self, task: Task) -> Option<TaskVerdict> {
+        Some(TaskVerdict::of_state(task, self.tracker().state()))
+    }
+}
+
+impl RobotLink for ShmHal {
+    fn read(&mut self, state: &mut LowState, task_block: &mut [f32]) -> LinkRead {
+        let read = Hal::read(self, state);
+        let slot = self.task_slot();
+        let task = if slot.len as usize == task_block.len() {
+            task_block.copy_from_slice(slot.block());
+            Ok(())
+        } else {
+            Err(TaskBlockFault::Size {
+                got: slot.len,
+                want: task_block.len() as u32,
+            })
+        };
+        LinkRead {
+            state: read,
+            task_block: task,
+        }
+    }
+
+    fn write(&mut self, cmd: &LowCommand) -> std::result::Result<(), HalError> {
+        Hal::write(self, cmd)
+    }
+}
+
+/// Check a task block the link delivered: its own fault, else the first non-finite value.
+pub fn check_task_block(
+    got: std::result::Result<(), TaskBlockFault>,
+    block: &[f32],
+) -> std::result::Result<(), TaskBlockFault> {
+    got?;
+    match block.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(TaskBlockFault::NonFinite { index: i as u32 }),
+        None => Ok(()),
+    }
+}
+
+/// What went wrong on a run's link, counted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct FaultCounts {
+    /// Ticks without a fresh state (the controller's watchdog damps after 3 in a row).
+    pub stale_ticks: u64,
+    /// Reads that failed other than with "no fresh state" (the backend itself failed).
+    pub read_errors: u64,
+    /// Ticks whose task block was unusable (wrong size, NaN, none): the controller was given
+    /// none and damps.
+    pub task_block: u64,
+    /// Commands the backend refused or failed to send: the controller damps, and keeps sending
+    /// the damping command.
+    pub command_failed: u64,
+    /// The tick the e-stop was requested at (a signal or the operator's key), if it was.
+    pub estop_tick: Option<u64>,
+}
+
+impl fmt::Display for FaultCounts {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} ticks without a fresh state, {} read errors, {} unusable task blocks, {} commands refused",
+            self.stale_ticks, self.read_errors, self.task_block, self.command_failed
+        )?;
+        match self.estop_tick {
+            Some(t) => write!(f, ", e-stop at tick {t}"),
+            None => write!(f, ", no e-stop"),
+        }
+    }
+}
+
 /// Where states come from and commands go.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BackendOptions {
@@ -424,6 +618,8 @@ pub struct RunOptions {
     pub realtime: bool,
     /// Tick log to write.
     pub log: PathBuf,
+    /// The e-stop input (a signal, the operator's key).
+    pub estop: EStopInput,
 }
 
 impl RunOptions {
@@ -442,6 +638,7 @@ impl RunOptions {
             reset_noise_rad: DEFAULT_RESET_NOISE_RAD,
             realtime: false,
             log,
+            estop: EStopInput::default(),
         }
     }
 }
@@ -496,54 +693,12 @@ pub struct RunSummary {
     pub start: Start,
     /// The tick damping was entered at, and why.
     pub damping: Option<(u64, DampingReason)>,
-    /// Records logged.
+    /// Records logged (the log ends with its trailer).
     pub records: u64,
     /// The sim backend's task layer at the end.
     pub verdict: Option<TaskVerdict>,
-}
-
-/// Where states come from: the in-process world, or shared memory.
-enum Link {
-    Sim(Box<SimRobot>),
-    Shm(Box<ShmHal>),
-}
-
-impl Link {
-    /// Read the state and the task block; `Ok(false)` when no fresh state came (the watchdog's
-    /// business).
-    fn read(&mut self, state: &mut LowState, task_block: &mut [f32]) -> Result<bool> {
-        match self {
-            Link::Sim(robot) => {
-                let fresh = robot.read(state).is_ok();
-                robot.tracker().write_block(task_block)?;
-                Ok(fresh)
-            }
-            Link::Shm(hal) => {
-                let fresh = hal.read(state).is_ok();
-                let block = hal.task_block();
-                if block.len() == task_block.len() {
-                    task_block.copy_from_slice(block);
-                }
-                Ok(fresh)
-            }
-        }
-    }
-
-    fn write(&mut self, cmd: &LowCommand, tick: u64) -> Result<()> {
-        let r = match self {
-            Link::Sim(robot) => robot.write(cmd),
-            Link::Shm(hal) => hal.write(cmd),
-        };
-        r.map_err(|e| anyhow!("tick {tick}: the backend refused the command: {e}"))
-    }
-
-    /// The task layer's report after the command just written (sim backend).
-    fn report(&self) -> Option<TaskReport> {
-        match self {
-            Link::Sim(robot) => Some(task_report(robot.tracker().state())),
-            Link::Shm(_) => None,
-        }
-    }
+    /// What went wrong on the link.
+    pub faults: FaultCounts,
 }
 
 fn fixed<const N: usize>(s: &str, what: &str) -> Result<heapless::String<N>> {
@@ -598,6 +753,49 @@ pub fn command_bits(c: &LowCommand) -> Vec<u32> {
 
 /// Run the 30 Hz loop and log every tick (module docs).
 pub fn run(opts: &RunOptions) -> Result<RunSummary> {
+    match &opts.backend {
+        BackendOptions::Sim => {
+            let (start_state, start) = match opts.reference.as_deref() {
+                Some(path) => (
+                    start_state(
+                        &motion::Reference::read_any(path)?,
+                        opts.episode,
+                        opts.reset_noise_rad,
+                    ),
+                    Start::ReferenceFirstFrame {
+                        episode: opts.episode,
+                        reset_noise_rad: opts.reset_noise_rad,
+                    },
+                ),
+                None => (
+                    RobotState::at_rest(&g1_model::pose::DEFAULT_STANDING),
+                    Start::Standing,
+                ),
+            };
+            let mut robot = SimRobot::new(&opts.scene, &start_state)?;
+            run_on(opts, &mut robot, start)
+        }
+        BackendOptions::Shm {
+            link,
+            state_timeout,
+        } => {
+            let hal = ShmHal::open(link, Duration::from_secs(10))?;
+            // The loop starts once the robot side publishes (its watchdog counts from there).
+            if !hal.wait_first_state(Duration::from_secs(10)) {
+                bail!("no state on link `{link}` within 10 s: is its robot side running?");
+            }
+            let mut hal = match state_timeout {
+                Some(t) => hal.lockstep(*t),
+                None => hal,
+            };
+            run_on(opts, &mut hal, Start::Backend)
+        }
+    }
+}
+
+/// The loop of [`run`] over any link (the backend's name for the log from `opts.backend`; the
+/// sim backend's world is the caller's `link`): tests drive it with a link that fails.
+pub fn run_on(opts: &RunOptions, link: &mut dyn RobotLink, start: Start) -> Result<RunSummary> {
     let reference = opts
         .reference
         .as_deref()
@@ -616,6 +814,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         (None, Some(after)) => episode_ticks(tau_s + after),
         (None, None) => (DEFAULT_DURATION_S / CONTROL_DT_S).round() as u64,
     };
+    if ticks == 0 {
+        bail!("a run of 0 ticks: --duration must be at least half a control period");
+    }
     let backend = match opts.backend {
         BackendOptions::Sim => "sim",
         BackendOptions::Shm { .. } => "shm",
@@ -627,38 +828,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         backend,
         opts.reference.as_deref(),
     )?;
-    let (mut link, start) = match &opts.backend {
-        BackendOptions::Sim => match &reference {
-            Some(r) => (
-                Link::Sim(Box::new(SimRobot::new(
-                    &opts.scene,
-                    &start_state(r, opts.episode, opts.reset_noise_rad),
-                )?)),
-                Start::ReferenceFirstFrame {
-                    episode: opts.episode,
-                    reset_noise_rad: opts.reset_noise_rad,
-                },
-            ),
-            None => (
-                Link::Sim(Box::new(SimRobot::new(
-                    &opts.scene,
-                    &RobotState::at_rest(&g1_model::pose::DEFAULT_STANDING),
-                )?)),
-                Start::Standing,
-            ),
-        },
-        BackendOptions::Shm {
-            link,
-            state_timeout,
-        } => {
-            let hal = ShmHal::open(link, Duration::from_secs(10))?;
-            let hal = match state_timeout {
-                Some(t) => hal.lockstep(*t),
-                None => hal,
-            };
-            (Link::Shm(Box::new(hal)), Start::Backend)
-        }
-    };
     let file = File::create(&opts.log).with_context(|| format!("create {}", opts.log.display()))?;
     let mut log = LogWriter::new(file, &meta)?;
     let tilt_rule = policy.metadata().tilt_rule;
@@ -674,55 +843,128 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let mut state = LowState::default();
     let mut rec = TickRecord::default();
     let mut damping = None;
+    let mut faults = FaultCounts::default();
+    let mut end_at = ticks;
     let period = Duration::from_secs_f64(CONTROL_DT_S);
     let started = Instant::now();
-    for k in 0..ticks {
+    let mut k = 0;
+    while k < end_at {
         if opts.realtime {
             let deadline = started + period.mul_f64(k as f64);
             if let Some(sleep) = deadline.checked_duration_since(Instant::now()) {
                 std::thread::sleep(sleep);
             }
         }
-        let fresh = link.read(&mut state, task_block)?;
+        let read = link.read(&mut state, task_block);
+        let fresh = read.state.is_ok();
+        match read.state {
+            Ok(()) => {}
+            Err(HalError::NoData) => faults.stale_ticks += 1,
+            Err(e) => {
+                faults.stale_ticks += 1;
+                faults.read_errors += 1;
+                if faults.read_errors == 1 {
+                    eprintln!("runtime: tick {k}: the backend failed to read ({e}): no state");
+                }
+            }
+        }
+        // The block matters only with a fresh state (the policy runs on nothing else).
+        let block_fault = match check_task_block(read.task_block, task_block) {
+            Err(e) if fresh => Some(e),
+            _ => None,
+        };
+        if let Some(e) = block_fault {
+            faults.task_block += 1;
+            if faults.task_block == 1 {
+                eprintln!("runtime: tick {k}: {e}: the controller gets none (damping)");
+            }
+        }
+        let estop = opts.estop.requested();
+        if estop && faults.estop_tick.is_none() {
+            faults.estop_tick = Some(k);
+            end_at = end_at.min(k + 1 + ESTOP_TAIL_TICKS);
+            eprintln!("runtime: tick {k}: e-stop (signal or key): damping, then ending the run");
+        }
         ctl.set_reference(
             reference
                 .as_ref()
                 .map(|r| reference_targets(r, ctl.time_s(), sampling)),
         );
-        ctl.tick(
-            fresh.then_some(&state),
-            task_block,
-            false,
-            &mut policy,
-            &mut rec,
-        );
-        link.write(&rec.command, rec.tick)?;
+        let given: &[f32] = if block_fault.is_some() {
+            &[]
+        } else {
+            task_block
+        };
+        ctl.tick(fresh.then_some(&state), given, estop, &mut policy, &mut rec);
+        if block_fault.is_some() {
+            rec.link_faults |= link_fault::TASK_BLOCK;
+        }
+        if let Err(e) = link.write(&rec.command) {
+            faults.command_failed += 1;
+            rec.link_faults |= link_fault::COMMAND_FAILED;
+            rec.safety = ctl.fault(DampingReason::CommandFailed);
+            if faults.command_failed == 1 {
+                eprintln!(
+                    "runtime: tick {}: the backend refused the command ({e}): damping, still sending it",
+                    rec.tick
+                );
+            }
+        }
         rec.task = link.report();
         log.write(&rec)?;
         if let (None, Safety::Damping(reason)) = (damping, rec.safety) {
             damping = Some((rec.tick, reason));
         }
+        k += 1;
     }
-    let verdict = match &link {
-        Link::Sim(robot) => Some(TaskVerdict::of_state(opts.task, robot.tracker().state())),
-        Link::Shm(_) => None,
-    };
+    let records = log.records();
+    log.finish()?;
     Ok(RunSummary {
         backend,
-        ticks,
+        ticks: k,
         tau_s,
         tau_source,
         tilt_rule,
         start,
         damping,
-        records: log.records(),
-        verdict,
+        records,
+        verdict: link.verdict(opts.task),
+        faults,
     })
 }
 
+/// What a replay verified.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReplayReport {
+    /// Ticks verified bit-identical (the intact prefix, all of it).
+    pub verified: u64,
+    /// How the log ended: complete, or why not (cut at record N, …).
+    pub end: LogEnd,
+}
+
 /// Re-run the controller on a log's states (its τ, the policy and reference it names) and check
-/// that every command and safety state is bit-identical; returns the ticks verified.
+/// that every command and safety state is bit-identical; returns the ticks verified. A log that
+/// is not verifiably complete ([`LogEnd`]: cut at record N, a trailer that does not match, a
+/// broken record) is an error naming how far it verified ([`replay_report`] returns both).
 pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>) -> Result<u64> {
+    let r = replay_report(log_path, policy_path, reference_path)?;
+    match r.end {
+        LogEnd::Complete { .. } | LogEnd::Unchecked { .. } => Ok(r.verified),
+        end => bail!(
+            "{}: verified {} records bit-identical, then: {end}",
+            log_path.display(),
+            r.verified
+        ),
+    }
+}
+
+/// [`replay`], returning how far it verified and how the log ended instead of failing on a log
+/// that is not complete (the intact prefix is replayed in every case; a mismatch is an error).
+pub fn replay_report(
+    log_path: &Path,
+    policy_path: &Path,
+    reference_path: Option<&Path>,
+) -> Result<ReplayReport> {
     let bytes = std::fs::read(log_path).with_context(|| format!("read {}", log_path.display()))?;
     let (meta, start, version) =
         decode_header_versioned(&bytes).map_err(|e| anyhow!("{}: {e}", log_path.display()))?;
@@ -763,7 +1005,7 @@ pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>
         .map_err(|e| anyhow!("{}: {e}", log_path.display()))?;
     let mut policy = OnnxPolicy::load(policy_path, SessionOptions::default())?;
     if meta.backend.as_str() == "g1" {
-        return crate::deploy_run::replay(
+        return crate::deploy_run::replay_report(
             &bytes,
             log_path,
             &mut policy,
@@ -785,15 +1027,15 @@ pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>
     let mut rec = TickRecord::default();
     let zeros = [0f32; g1_model::contract::MAX_TASK_DIM];
     let mut verified = 0u64;
-    for logged in records_of_version(&bytes, start, version) {
-        let logged = match logged {
-            Ok(r) => r,
-            Err(e) => bail!(
-                "{}: verified {verified} records, then: {e}",
-                log_path.display()
-            ),
+    let mut recs = records_of_version(&bytes, start, version);
+    for logged in recs.by_ref() {
+        let Ok(logged) = logged else {
+            // A broken record: the end says which.
+            break;
         };
-        let task_block = if logged.obs.is_empty() {
+        let task_block = if logged.link_faults & link_fault::TASK_BLOCK != 0 {
+            &[][..]
+        } else if logged.obs.is_empty() {
             &zeros[..layout.task_dim()]
         } else {
             &logged.obs[layout.task_offset()..layout.task_offset() + layout.task_dim()]
@@ -810,6 +1052,9 @@ pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>
             &mut policy,
             &mut rec,
         );
+        if logged.link_faults & link_fault::COMMAND_FAILED != 0 {
+            rec.safety = ctl.fault(DampingReason::CommandFailed);
+        }
         let bits = command_bits;
         if rec.safety != logged.safety
             || rec.command.mode != logged.command.mode
@@ -831,7 +1076,10 @@ pub fn replay(log_path: &Path, policy_path: &Path, reference_path: Option<&Path>
         }
         verified += 1;
     }
-    Ok(verified)
+    Ok(ReplayReport {
+        verified,
+        end: recs.end(),
+    })
 }
 
 /// What a verdict was judged from.
@@ -889,6 +1137,11 @@ pub struct SpecVerdict {
 pub struct LogVerdict {
     /// The log.
     pub log: String,
+    /// How the log ended ([`LogEnd`]): "complete (N records, trailer verified)", or "log is cut
+    /// at record N: …" (the verdict is then the prefix's).
+    pub log_end: String,
+    /// Whether the log is verifiably complete (its trailer agrees).
+    pub complete: bool,
     /// Its format version.
     pub format_version: u32,
     /// The backend it was recorded on.
@@ -970,9 +1223,12 @@ pub fn evaluate_log(
     if logged != task {
         bail!("{name} is a run of `{logged}`, not `{task}`");
     }
-    let recs = records_of_version(bytes, start, version)
+    let mut it = records_of_version(bytes, start, version);
+    let recs = it
+        .by_ref()
         .collect::<std::result::Result<Vec<_>, _>>()
         .map_err(|e| anyhow!("{name}: {e}: a verdict needs the whole run"))?;
+    let log_end = it.end();
     let Some(last) = recs.last() else {
         bail!("{name}: the log has no records");
     };
@@ -1026,6 +1282,8 @@ pub fn evaluate_log(
     });
     Ok(LogVerdict {
         log: name.into(),
+        log_end: log_end.to_string(),
+        complete: log_end.is_complete(),
         format_version: version,
         backend: meta.backend.to_string(),
         ticks,
@@ -1122,6 +1380,7 @@ impl fmt::Display for LogVerdict {
             self.tau_s,
             self.judged_from
         )?;
+        writeln!(f, "  log: {}", self.log_end)?;
         writeln!(f, "  {}", self.task)?;
         match self.task.success_t_s {
             Some(t) => writeln!(f, "  hold met at {t:.3} s")?,
@@ -1239,7 +1498,7 @@ mod tests {
             w.write(&rec).unwrap();
             before = after;
         }
-        w.into_inner()
+        w.finish().unwrap()
     }
 
     #[test]
@@ -1253,6 +1512,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(v.judged_from, Judged::TaskLayerReport);
+        assert!(v.complete, "{}", v.log_end);
         assert!(v.task.success && v.task.fallen == Some(false));
         assert_eq!(v.task.success_t_s, Some(90.0 * CONTROL_DT_S));
         assert_eq!(v.task.events, ["on-box-top"]);
@@ -1317,7 +1577,7 @@ mod tests {
             })
             .unwrap();
         }
-        mixed = w.into_inner();
+        mixed = w.finish().unwrap();
         let e = evaluate_log(&mixed, "m.log", Task::BoxJump, None).unwrap_err();
         assert!(e.to_string().contains("2 of 3 records"), "{e}");
     }

@@ -160,6 +160,15 @@ impl Controller {
         }
     }
 
+    /// Enter damping for a fault outside the tick — the backend refused or failed to send the
+    /// command just computed (`CommandFailed`) — from now on (the first reason stays: damping
+    /// is never left). Returns the safety state, for the tick's record.
+    pub fn fault(&mut self, reason: DampingReason) -> Safety {
+        self.damp(reason);
+        self.last_command = LowCommand::damping(self.last_command.tick, self.cfg.damping_kd);
+        self.safety
+    }
+
     /// Run one tick. `state` is the state read this tick (`None` if the read failed); the task
     /// block (`layout().task_dim()` values) is computed by the caller from the scene. The
     /// record is filled with everything that happened; the command to write is `rec.command`.
@@ -178,6 +187,8 @@ impl Controller {
         rec.estop = estop;
         // Filled by the caller after the command ran, where its backend has a task layer.
         rec.task = None;
+        // Set by the caller from what its link failed at this tick.
+        rec.link_faults = 0;
         rec.obs.clear();
         rec.action = [0.0; ACTION_DIM];
         self.tick += 1;
@@ -539,6 +550,28 @@ mod tests {
         let mut c = Controller::new(cfg);
         let rec = run(&mut c, &states[..2]);
         assert_eq!(rec.safety, Safety::Running);
+    }
+
+    #[test]
+    fn a_failed_command_write_damps_from_then_on() {
+        let mut c = Controller::new(ControllerConfig::new(Task::Flat, 1.0));
+        let rec = run(&mut c, &[Some(standing(1))]);
+        assert_eq!(rec.safety, Safety::Running);
+        assert_eq!(
+            c.fault(DampingReason::CommandFailed),
+            Safety::Damping(DampingReason::CommandFailed)
+        );
+        let rec = run(&mut c, &[Some(standing(2))]);
+        assert_eq!(rec.safety, Safety::Damping(DampingReason::CommandFailed));
+        assert!(
+            rec.command
+                .motors
+                .iter()
+                .all(|m| m.kp == 0.0 && m.kd == 8.0)
+        );
+        // The first reason stays.
+        c.fault(DampingReason::EStop);
+        assert_eq!(c.safety(), Safety::Damping(DampingReason::CommandFailed));
     }
 
     #[test]

@@ -311,6 +311,17 @@ impl Supervisor {
         self.damp(DampingReason::RunEnded);
     }
 
+    /// Enter damping for a fault outside the tick (the link refused the command just
+    /// computed: `CommandFailed`) from the next command on, in any phase; returns the safety
+    /// state for the tick's record (the first reason stays).
+    pub fn fault(&mut self, reason: DampingReason) -> Safety {
+        self.damp(reason);
+        match self.phase {
+            Phase::Damping(r) => Safety::Damping(r),
+            _ => Safety::Running,
+        }
+    }
+
     /// Run one tick. `state` is this tick's read (`None`: none), `operator` the terminal's
     /// [`operator`] bits, `estop` a terminal or signal e-stop, `reference` the reference
     /// targets at [`Supervisor::policy_time_s`] in the reference's own frame (`None`: the
@@ -442,6 +453,7 @@ impl Supervisor {
         rec.state = state.copied();
         rec.estop = estop;
         rec.operator = operator_bits;
+        rec.link_faults = 0;
     }
 }
 

@@ -24,12 +24,12 @@ use hal::{Hal, LowState};
 use policy_export::{NEED_LIN_VEL, NEED_PELVIS_POSITION, OnnxPolicy};
 
 use crate::app::{
-    ReferenceSampling, TauSource, command_bits, controller_config, load_policy, log_meta,
-    reference_targets, resolve_tau,
+    FaultCounts, ReferenceSampling, ReplayReport, TaskBlockFault, TauSource, check_task_block,
+    command_bits, controller_config, load_policy, log_meta, reference_targets, resolve_tau,
 };
 use crate::deploy::{DeployConfig, Phase, Supervisor};
 use crate::estimator::{BaseEstimator, EstimatorConfig};
-use crate::log::{DampingReason, LogWriter, Safety, TickRecord, operator};
+use crate::log::{DampingReason, LogWriter, Safety, TickRecord, link_fault, operator};
 
 /// Settings of a deploy run.
 #[derive(Debug, Clone, PartialEq)]
@@ -76,8 +76,10 @@ pub struct DeploySummary {
     pub enabled_at: Option<u64>,
     /// Tick damping began, and why.
     pub damping: Option<(u64, DampingReason)>,
-    /// Records logged.
+    /// Records logged (the log ends with its trailer).
     pub records: u64,
+    /// What went wrong on the link.
+    pub faults: FaultCounts,
 }
 
 /// Kills the bridge child when the run ends (SIGTERM, then wait).
@@ -114,7 +116,9 @@ pub fn unmet_needs(needs: &[String], estimator: bool) -> Vec<String> {
         .collect()
 }
 
-fn keyboard(bits: Arc<AtomicU8>, estop: Arc<AtomicBool>) {
+/// Read the operator's keys from standard input in a thread: `s` start and `e` enable set
+/// [`operator`] bits in `bits`, `q` (or `x`, `stop`, `estop`) sets `estop`.
+pub fn keyboard(bits: Arc<AtomicU8>, estop: Arc<AtomicBool>) {
     std::thread::spawn(move || {
         let stdin = std::io::stdin();
         for line in stdin.lock().lines() {
@@ -212,6 +216,7 @@ pub fn run(opts: &DeployOptions) -> Result<DeploySummary> {
     let mut last_robot_tick: Option<u32> = None;
     let mut damping: Option<(u64, DampingReason)> = None;
     let mut damped_ticks = 0u32;
+    let mut faults = FaultCounts::default();
     let period = Duration::from_secs_f64(CONTROL_DT_S);
     let started = Instant::now();
     let max_wait_ticks = (opts.max_wait_s / CONTROL_DT_S).round() as u64;
@@ -222,7 +227,20 @@ pub fn run(opts: &DeployOptions) -> Result<DeploySummary> {
         if let Some(sleep) = deadline.checked_duration_since(Instant::now()) {
             std::thread::sleep(sleep);
         }
-        let fresh = link.read(&mut state).is_ok();
+        let read = link.read(&mut state);
+        let fresh = read.is_ok();
+        match read {
+            Ok(()) => {}
+            Err(hal::HalError::NoData) => faults.stale_ticks += 1,
+            Err(e) => {
+                faults.stale_ticks += 1;
+                faults.read_errors += 1;
+                if faults.read_errors == 1 {
+                    eprintln!("runtime: tick {k}: the link failed to read ({e}): no state");
+                }
+            }
+        }
+        let mut block_fault = None;
         if fresh {
             let q: [f64; g1_model::NUM_JOINTS] =
                 core::array::from_fn(|i| f64::from(state.motors[i].q_rad));
@@ -251,26 +269,60 @@ pub fn run(opts: &DeployOptions) -> Result<DeploySummary> {
                 state.base.lin_vel_in_world_m_s = base.lin_vel_in_world_m_s.map(|x| x as f32);
                 state.base.valid = 1;
             }
-            let block = link.task_block();
-            if block.len() == dim {
-                task_block[..dim].copy_from_slice(block);
+            let slot = link.task_slot();
+            let got = if slot.len as usize == dim {
+                task_block[..dim].copy_from_slice(slot.block());
+                Ok(())
+            } else {
+                Err(TaskBlockFault::Size {
+                    got: slot.len,
+                    want: dim as u32,
+                })
+            };
+            if let Err(e) = check_task_block(got, &task_block[..dim]) {
+                faults.task_block += 1;
+                if faults.task_block == 1 {
+                    eprintln!("runtime: tick {k}: {e}: the policy gets none (damping)");
+                }
+                block_fault = Some(e);
             }
+        }
+        let estop_now = estop.load(Ordering::SeqCst);
+        if estop_now && faults.estop_tick.is_none() {
+            faults.estop_tick = Some(k);
         }
         let targets = reference
             .as_ref()
             .map(|r| reference_targets(r, sup.policy_time_s(), sampling));
         let ops = bits.swap(0, Ordering::SeqCst);
+        let given: &[f32] = if block_fault.is_some() {
+            &[]
+        } else {
+            &task_block[..dim]
+        };
         sup.tick(
             fresh.then_some(&state),
-            &task_block[..dim],
+            given,
             ops,
-            estop.load(Ordering::SeqCst),
+            estop_now,
             targets,
             &mut policy,
             &mut rec,
         );
-        link.write(&rec.command)
-            .map_err(|e| anyhow!("tick {}: the link refused the command: {e}", rec.tick))?;
+        if block_fault.is_some() {
+            rec.link_faults |= link_fault::TASK_BLOCK;
+        }
+        if let Err(e) = link.write(&rec.command) {
+            faults.command_failed += 1;
+            rec.link_faults |= link_fault::COMMAND_FAILED;
+            rec.safety = sup.fault(DampingReason::CommandFailed);
+            if faults.command_failed == 1 {
+                eprintln!(
+                    "runtime: tick {}: the link refused the command ({e}): damping, still sending it",
+                    rec.tick
+                );
+            }
+        }
         log.write(&rec)?;
         if let (None, Safety::Damping(reason)) = (damping, rec.safety) {
             damping = Some((rec.tick, reason));
@@ -293,20 +345,24 @@ pub fn run(opts: &DeployOptions) -> Result<DeploySummary> {
         }
         k += 1;
     }
+    let records = log.records();
+    log.finish()?;
     Ok(DeploySummary {
         ticks: k + 1,
         tau_s,
         tau_source,
         enabled_at: sup.enabled_at(),
         damping,
-        records: log.records(),
+        records,
+        faults,
     })
 }
 
 /// Re-run the supervisor on a deploy log's states and inputs and check every command bit for
-/// bit (the states in the log carry the base estimate the controller saw).
+/// bit (the states in the log carry the base estimate the controller saw); returns the records
+/// verified and how the log ended.
 #[allow(clippy::too_many_arguments)]
-pub fn replay(
+pub fn replay_report(
     bytes: &[u8],
     name: &Path,
     policy: &mut OnnxPolicy,
@@ -315,7 +371,7 @@ pub fn replay(
     tau_s: f64,
     start: usize,
     version: u32,
-) -> Result<u64> {
+) -> Result<ReplayReport> {
     let sampling = ReferenceSampling::of_log_version(version);
     let origin = reference.map(|r| {
         let t = reference_targets(r, 0.0, sampling);
@@ -331,25 +387,36 @@ pub fn replay(
     let mut task_block = [0f32; g1_model::contract::MAX_TASK_DIM];
     let mut rec = TickRecord::default();
     let mut verified = 0;
-    for logged in crate::log::records_of_version(bytes, start, version) {
-        let logged = logged
-            .map_err(|e| anyhow!("{}: verified {verified} records, then: {e}", name.display()))?;
+    let mut recs = crate::log::records_of_version(bytes, start, version);
+    for logged in recs.by_ref() {
+        let Ok(logged) = logged else {
+            // A broken record: the end says which.
+            break;
+        };
         if !logged.obs.is_empty() {
             task_block[..dim].copy_from_slice(&logged.obs[offset..offset + dim]);
         }
+        let given: &[f32] = if logged.link_faults & link_fault::TASK_BLOCK != 0 {
+            &[]
+        } else {
+            &task_block[..dim]
+        };
         if matches!(logged.safety, Safety::Damping(DampingReason::RunEnded)) {
             sup.finish();
         }
         let targets = reference.map(|r| reference_targets(r, sup.policy_time_s(), sampling));
         sup.tick(
             logged.state.as_ref(),
-            &task_block[..dim],
+            given,
             logged.operator,
             logged.estop,
             targets,
             policy,
             &mut rec,
         );
+        if logged.link_faults & link_fault::COMMAND_FAILED != 0 {
+            rec.safety = sup.fault(DampingReason::CommandFailed);
+        }
         let same = rec.safety == logged.safety
             && rec.command.mode == logged.command.mode
             && command_bits(&rec.command) == command_bits(&logged.command);
@@ -364,5 +431,8 @@ pub fn replay(
         }
         verified += 1;
     }
-    Ok(verified)
+    Ok(ReplayReport {
+        verified,
+        end: recs.end(),
+    })
 }

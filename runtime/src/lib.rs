@@ -5,9 +5,10 @@
 //!   triggers around the controller (`no_std`, allocation-free);
 //! - [`log`]: the tick log: a magic + format-version header, then one checksummed postcard
 //!   record per tick (state, observation, action, command, safety state, the backend's
-//!   task-layer report); a reader of every format version from 1 on that reports
-//!   a truncated or corrupt log at the record where it breaks and still yields the intact
-//!   prefix;
+//!   task-layer report, the link's faults) and, at a clean shutdown, a trailer (record count,
+//!   running checksum); a reader of every format version from 1 on that reports a truncated or
+//!   corrupt log at the record where it breaks, a log without its trailer as cut at record N,
+//!   and still yields the intact prefix;
 //! - `app` (feature `cli`): what the `runtime` command does — τ resolution, the simulated
 //!   run's start state, the 30 Hz loop with its log, replay, and a run's verdict from its log.
 //!

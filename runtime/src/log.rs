@@ -1,12 +1,25 @@
 //! The tick log.
 //!
 //! ```text
-//! file   = header record*
-//! header = MAGIC (8 bytes "TRACCLOG") | FORMAT_VERSION (u32 LE) | len (u32 LE) | meta (postcard) | crc32(meta) (u32 LE)
-//! record = len (u32 LE) | TickRecord (postcard, len bytes) | crc32(TickRecord bytes) (u32 LE)
+//! file    = header record* trailer
+//! header  = MAGIC (8 bytes "TRACCLOG") | FORMAT_VERSION (u32 LE) | len (u32 LE) | meta (postcard) | crc32(meta) (u32 LE)
+//! record  = len (u32 LE, ≤ MAX_RECORD_BYTES) | TickRecord (postcard, len bytes) | crc32(TickRecord bytes) (u32 LE)
+//! trailer = 0xFFFF_FFFF (u32 LE, where a record's len would be) | TRAILER_MAGIC (8 bytes "TRACCEND")
+//!           | records (u64 LE) | checksum (u32 LE: CRC-32 over every record's bytes, len and CRC
+//!           included, in order) | crc32(the 20 bytes from TRAILER_MAGIC on) (u32 LE)
 //! ```
 //! CRC-32 is the IEEE polynomial (`crc32fast`). Records are encoded into a caller-owned
 //! buffer of [`MAX_RECORD_BYTES`], so logging a tick allocates nothing.
+//!
+//! **Completeness.** A record's own CRC names a damaged record; what it cannot tell is whether
+//! records are missing at the end: a log cut exactly at a record boundary (a crash, a kill, a
+//! full disk) is a valid prefix. So a clean shutdown ([`LogWriter::finish`]) writes the trailer,
+//! and a reader knows the log is whole only when the trailer is there, ends the file and agrees
+//! with the records before it (their count and their running checksum). [`Records`] yields the
+//! intact prefix in every case; [`Records::end`] then says how the log ended ([`LogEnd`]):
+//! complete, or not — cut at record N with no trailer ([`LogError::Cut`]), a trailer that does
+//! not match ([`LogError::TrailerMismatch`], [`LogError::BadTrailer`]), a broken record — and for
+//! formats before 4, which had no trailer, that completeness cannot be checked.
 //!
 //! ## Format versions
 //! - 1: the first format.
@@ -18,6 +31,10 @@
 //!   its own tick — [`hal::RobotStatus`]), each record ends with the operator's terminal inputs
 //!   ([`TickRecord::operator`]), and [`Safety`] and [`DampingReason`] gained variants (appended,
 //!   so older records decode unchanged). Version-1 and -2 states read with those fields zero.
+//! - 4: a clean shutdown ends the log with the trailer (above), and each record ends with the
+//!   link's faults of its tick ([`TickRecord::link_faults`]: a command the backend refused, a
+//!   task block of the wrong size or with a NaN), the inputs replay needs to reproduce the
+//!   damping they caused. Version-3 records read with no link faults.
 //!
 //! This build writes version [`FORMAT_VERSION`] and reads every version from
 //! [`OLDEST_READABLE_VERSION`] on (version-1 records read with no task report); others are
@@ -30,13 +47,21 @@ use serde::{Deserialize, Serialize};
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"TRACCLOG";
 /// Log format version; bump on any change of the header or record layout (module docs).
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 /// The oldest format version this build still reads.
 pub const OLDEST_READABLE_VERSION: u32 = 1;
 /// Upper bound of one encoded record (postcard varints make records smaller).
 pub const MAX_RECORD_BYTES: usize = 8192;
 /// Upper bound of the encoded header metadata.
 pub const MAX_META_BYTES: usize = 1024;
+/// Where a record's length would be, the trailer's mark (format 4; no record is this long).
+pub const TRAILER_MARK: u32 = u32::MAX;
+/// The trailer's magic, after its mark.
+pub const TRAILER_MAGIC: [u8; 8] = *b"TRACCEND";
+/// Bytes of the trailer: mark, magic, record count, checksum, the trailer's own CRC.
+pub const TRAILER_BYTES: usize = 4 + 8 + 8 + 4 + 4;
+/// The first format version with a trailer.
+pub const FIRST_VERSION_WITH_TRAILER: u32 = 4;
 
 /// What a log is about: enough to re-run the controller on it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -163,6 +188,21 @@ pub struct TickRecord {
     /// The operator's terminal inputs this tick ([`operator`] bits; format 3, 0 before): with
     /// the state's remote buttons, what the deploy start-up reacted to (logged for replay).
     pub operator: u8,
+    /// What the backend link failed at this tick ([`link_fault`] bits; format 4, 0 before):
+    /// inputs of the controller like the state, logged so replay reproduces the damping they
+    /// caused.
+    pub link_faults: u8,
+}
+
+/// Bits of [`TickRecord::link_faults`].
+pub mod link_fault {
+    /// The backend refused or failed to send this tick's command (the controller damps with
+    /// `CommandFailed` from this tick on; the record's command is the one that failed).
+    pub const COMMAND_FAILED: u8 = 1 << 0;
+    /// The task block that came with the state was unusable (the wrong size, a NaN or
+    /// infinity, or the task layer failed to produce it): the controller was given none and
+    /// damps with `TaskObservation`.
+    pub const TASK_BLOCK: u8 = 1 << 1;
 }
 
 /// Bits of [`TickRecord::operator`]: the operator's terminal (keyboard) inputs.
@@ -236,6 +276,39 @@ struct TickRecordV2 {
     task: Option<TaskReport>,
 }
 
+/// A version-3 record (no link faults).
+#[derive(Serialize, Deserialize)]
+struct TickRecordV3 {
+    tick: u64,
+    t_ns: u64,
+    state: Option<LowState>,
+    estop: bool,
+    obs: heapless::Vec<f32, MAX_OBS_DIM>,
+    action: [f32; ACTION_DIM],
+    command: LowCommand,
+    safety: Safety,
+    task: Option<TaskReport>,
+    operator: u8,
+}
+
+impl From<TickRecordV3> for TickRecord {
+    fn from(r: TickRecordV3) -> TickRecord {
+        TickRecord {
+            tick: r.tick,
+            t_ns: r.t_ns,
+            state: r.state,
+            estop: r.estop,
+            obs: r.obs,
+            action: r.action,
+            command: r.command,
+            safety: r.safety,
+            task: r.task,
+            operator: r.operator,
+            link_faults: 0,
+        }
+    }
+}
+
 impl From<TickRecordV1> for TickRecord {
     fn from(r: TickRecordV1) -> TickRecord {
         TickRecord {
@@ -249,6 +322,7 @@ impl From<TickRecordV1> for TickRecord {
             safety: r.safety,
             task: None,
             operator: 0,
+            link_faults: 0,
         }
     }
 }
@@ -288,11 +362,12 @@ impl Default for TickRecord {
             safety: Safety::Running,
             task: None,
             operator: 0,
+            link_faults: 0,
         }
     }
 }
 
-/// Why a log could not be read (past the intact prefix).
+/// Why a log could not be read (past the intact prefix), or why it is not complete.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LogError {
     /// The file does not start with the magic.
@@ -311,11 +386,44 @@ pub enum LogError {
         /// Byte offset where it starts.
         offset: u64,
     },
-    /// Record `record` at byte `offset` fails its checksum or does not decode.
+    /// Record `record` at byte `offset` fails its checksum (CRC-32).
     Corrupt {
         /// Index of the broken record.
         record: u64,
         /// Byte offset where it starts.
+        offset: u64,
+    },
+    /// Record `record` at byte `offset` passes its checksum but does not decode in the log's
+    /// format version (or claims a length no record has).
+    Undecodable {
+        /// Index of the broken record.
+        record: u64,
+        /// Byte offset where it starts.
+        offset: u64,
+    },
+    /// The log ends at a record boundary after `records` records with no trailer (format 4
+    /// on): its writer did not shut down cleanly, so later records may be missing.
+    Cut {
+        /// Records present (all intact).
+        records: u64,
+    },
+    /// The trailer after `records` records does not agree with them.
+    TrailerMismatch {
+        /// Records present (all intact).
+        records: u64,
+        /// Records the trailer counts.
+        trailer_records: u64,
+        /// Whether the running checksum over the records matches the trailer's.
+        checksum_matches: bool,
+    },
+    /// The trailer after `records` records fails its own checksum.
+    BadTrailer {
+        /// Records present (all intact).
+        records: u64,
+    },
+    /// Bytes follow the trailer, from byte `offset`.
+    AfterTrailer {
+        /// Byte offset of the first byte after the trailer.
         offset: u64,
     },
     /// A record or header does not fit the encoding buffer.
@@ -334,8 +442,38 @@ impl core::fmt::Display for LogError {
             LogError::Truncated { record, offset } => {
                 write!(f, "log is truncated in record {record} (byte {offset})")
             }
-            LogError::Corrupt { record, offset } => {
-                write!(f, "log record {record} (byte {offset}) is corrupt")
+            LogError::Corrupt { record, offset } => write!(
+                f,
+                "log record {record} (byte {offset}) is corrupt: it fails its checksum (CRC-32)"
+            ),
+            LogError::Undecodable { record, offset } => write!(
+                f,
+                "log record {record} (byte {offset}) is corrupt: it does not decode as this format version"
+            ),
+            LogError::Cut { records } => write!(
+                f,
+                "log is cut at record {records}: no trailer (its writer did not shut down cleanly; records after {records} may be missing)"
+            ),
+            LogError::TrailerMismatch {
+                records,
+                trailer_records,
+                checksum_matches,
+            } => {
+                write!(
+                    f,
+                    "log is cut at record {records}: its trailer counts {trailer_records} records"
+                )?;
+                if !checksum_matches {
+                    write!(f, " and its checksum does not match the records")?;
+                }
+                Ok(())
+            }
+            LogError::BadTrailer { records } => write!(
+                f,
+                "log is cut at record {records}: the trailer after it fails its checksum"
+            ),
+            LogError::AfterTrailer { offset } => {
+                write!(f, "log has bytes after its trailer (from byte {offset})")
             }
             LogError::TooLarge => write!(f, "record larger than {MAX_RECORD_BYTES} bytes"),
         }
@@ -343,6 +481,50 @@ impl core::fmt::Display for LogError {
 }
 
 impl core::error::Error for LogError {}
+
+/// How a log ended, once [`Records`] has read it to the end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogEnd {
+    /// Not read to the end yet.
+    Reading,
+    /// The trailer is there, ends the file and agrees with the `records` records before it.
+    Complete {
+        /// Records.
+        records: u64,
+    },
+    /// A format before 4 (no trailer): it ends at a record boundary after `records` records;
+    /// whether its writer finished cannot be checked.
+    Unchecked {
+        /// Records.
+        records: u64,
+    },
+    /// Not complete: the intact prefix was yielded, `0` says why it ends there (cut with no
+    /// trailer, a trailer that does not match, a broken record).
+    Incomplete(LogError),
+}
+
+impl LogEnd {
+    /// Whether the log is verifiably complete.
+    pub fn is_complete(&self) -> bool {
+        matches!(self, LogEnd::Complete { .. })
+    }
+}
+
+impl core::fmt::Display for LogEnd {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            LogEnd::Reading => write!(f, "not read to the end"),
+            LogEnd::Complete { records } => {
+                write!(f, "complete ({records} records, trailer verified)")
+            }
+            LogEnd::Unchecked { records } => write!(
+                f,
+                "{records} records; completeness not checkable (a format before {FIRST_VERSION_WITH_TRAILER} has no trailer)"
+            ),
+            LogEnd::Incomplete(e) => write!(f, "{e}"),
+        }
+    }
+}
 
 fn crc(bytes: &[u8]) -> u32 {
     let mut h = crc32fast::Hasher::new();
@@ -380,6 +562,19 @@ pub fn encode_record(rec: &TickRecord, out: &mut [u8]) -> Result<usize, LogError
     Ok(8 + n)
 }
 
+/// Encode the trailer of a log of `records` records whose record bytes have the running
+/// checksum `checksum` into `out`; returns the bytes used ([`TRAILER_BYTES`]).
+pub fn encode_trailer(records: u64, checksum: u32, out: &mut [u8]) -> Result<usize, LogError> {
+    let out = out.get_mut(..TRAILER_BYTES).ok_or(LogError::TooLarge)?;
+    out[..4].copy_from_slice(&TRAILER_MARK.to_le_bytes());
+    out[4..12].copy_from_slice(&TRAILER_MAGIC);
+    out[12..20].copy_from_slice(&records.to_le_bytes());
+    out[20..24].copy_from_slice(&checksum.to_le_bytes());
+    let c = crc(&out[4..24]);
+    out[24..28].copy_from_slice(&c.to_le_bytes());
+    Ok(TRAILER_BYTES)
+}
+
 fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
     let b = bytes.get(at..at + 4)?;
     Some(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
@@ -409,14 +604,18 @@ pub fn decode_header_versioned(bytes: &[u8]) -> Result<(LogMeta, usize, u32), Lo
     Ok((meta, 20 + n, version))
 }
 
-/// Iterator over the records of a log body; yields the intact prefix, then at most one error.
-#[derive(Debug)]
+/// Iterator over the records of a log body; yields the intact prefix, then at most one error
+/// (a broken record). A trailer ends the records; after the last one, [`Records::end`] says
+/// how the log ended (complete, cut, …).
+#[derive(Debug, Clone)]
 pub struct Records<'a> {
     bytes: &'a [u8],
     at: usize,
     index: u64,
     done: bool,
     version: u32,
+    checksum: crc32fast::Hasher,
+    end: LogEnd,
 }
 
 /// Iterate over the records starting at byte `start` (from [`decode_header`]). The records are
@@ -438,6 +637,69 @@ pub fn records_of_version(bytes: &[u8], start: usize, version: u32) -> Records<'
         index: 0,
         done: false,
         version,
+        checksum: crc32fast::Hasher::new(),
+        end: LogEnd::Reading,
+    }
+}
+
+impl Records<'_> {
+    /// How the log ended: [`LogEnd::Reading`] until the iterator has returned `None` (or its
+    /// error), then complete, unchecked (formats before 4) or incomplete with the reason.
+    pub fn end(&self) -> LogEnd {
+        self.end
+    }
+
+    /// Records read so far.
+    pub fn records_read(&self) -> u64 {
+        self.index
+    }
+
+    fn finish(&mut self, end: LogEnd) -> Option<Result<TickRecord, LogError>> {
+        self.done = true;
+        self.end = end;
+        match end {
+            LogEnd::Incomplete(
+                e @ (LogError::Truncated { .. }
+                | LogError::Corrupt { .. }
+                | LogError::Undecodable { .. }),
+            ) => Some(Err(e)),
+            _ => None,
+        }
+    }
+
+    /// The end of the records at `self.at`: the bytes' end or (format 4) the trailer.
+    fn end_here(&mut self) -> Option<Result<TickRecord, LogError>> {
+        let records = self.index;
+        if self.version < FIRST_VERSION_WITH_TRAILER {
+            return self.finish(LogEnd::Unchecked { records });
+        }
+        let rest = &self.bytes[self.at..];
+        if rest.is_empty() || rest.len() < TRAILER_BYTES {
+            // No trailer, or one cut short: the writer did not finish.
+            return self.finish(LogEnd::Incomplete(LogError::Cut { records }));
+        }
+        let t = &rest[..TRAILER_BYTES];
+        let claimed_crc = u32_at(t, 24).unwrap_or(0);
+        if t[4..12] != TRAILER_MAGIC || claimed_crc != crc(&t[4..24]) {
+            return self.finish(LogEnd::Incomplete(LogError::BadTrailer { records }));
+        }
+        let mut n = [0u8; 8];
+        n.copy_from_slice(&t[12..20]);
+        let trailer_records = u64::from_le_bytes(n);
+        let checksum_matches = u32_at(t, 20) == Some(self.checksum.clone().finalize());
+        if trailer_records != records || !checksum_matches {
+            return self.finish(LogEnd::Incomplete(LogError::TrailerMismatch {
+                records,
+                trailer_records,
+                checksum_matches,
+            }));
+        }
+        if rest.len() > TRAILER_BYTES {
+            return self.finish(LogEnd::Incomplete(LogError::AfterTrailer {
+                offset: (self.at + TRAILER_BYTES) as u64,
+            }));
+        }
+        self.finish(LogEnd::Complete { records })
     }
 }
 
@@ -445,54 +707,66 @@ impl Iterator for Records<'_> {
     type Item = Result<TickRecord, LogError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        if self.done || self.at == self.bytes.len() {
+        if self.done {
             return None;
         }
+        if self.at >= self.bytes.len() {
+            return self.end_here();
+        }
         let (record, offset) = (self.index, self.at as u64);
-        let fail = |s: &mut Self, e| {
-            s.done = true;
-            Some(Err(e))
-        };
         let Some(n) = u32_at(self.bytes, self.at) else {
-            return fail(self, LogError::Truncated { record, offset });
+            // Fewer than 4 bytes: the start of the trailer's mark (format 4), else of a record.
+            if self.version >= FIRST_VERSION_WITH_TRAILER
+                && self.bytes[self.at..].iter().all(|b| *b == 0xFF)
+            {
+                return self.end_here();
+            }
+            return self.finish(LogEnd::Incomplete(LogError::Truncated { record, offset }));
         };
+        if n == TRAILER_MARK && self.version >= FIRST_VERSION_WITH_TRAILER {
+            return self.end_here();
+        }
         let n = n as usize;
         if n > MAX_RECORD_BYTES {
-            return fail(self, LogError::Corrupt { record, offset });
+            return self.finish(LogEnd::Incomplete(LogError::Undecodable { record, offset }));
         }
         let (Some(body), Some(c)) = (
             self.bytes.get(self.at + 4..self.at + 4 + n),
             u32_at(self.bytes, self.at + 4 + n),
         ) else {
-            return fail(self, LogError::Truncated { record, offset });
+            return self.finish(LogEnd::Incomplete(LogError::Truncated { record, offset }));
         };
         if c != crc(body) {
-            return fail(self, LogError::Corrupt { record, offset });
+            return self.finish(LogEnd::Incomplete(LogError::Corrupt { record, offset }));
         }
         let decoded = match self.version {
             1 => postcard::from_bytes::<TickRecordV1>(body).map(TickRecord::from),
             2 => postcard::from_bytes::<TickRecordV2>(body).map(TickRecord::from),
+            3 => postcard::from_bytes::<TickRecordV3>(body).map(TickRecord::from),
             _ => postcard::from_bytes(body),
         };
         match decoded {
             Ok(rec) => {
+                self.checksum.update(&self.bytes[self.at..self.at + 8 + n]);
                 self.at += 8 + n;
                 self.index += 1;
                 Some(Ok(rec))
             }
-            Err(_) => fail(self, LogError::Corrupt { record, offset }),
+            Err(_) => self.finish(LogEnd::Incomplete(LogError::Undecodable { record, offset })),
         }
     }
 }
 
 /// A log file being written: header first, then one record per tick, each flushed to the OS
-/// before the next tick (a crash loses at most the tick in progress).
+/// before the next tick (a crash loses at most the tick in progress), and the trailer at a
+/// clean shutdown ([`LogWriter::finish`]; without it the log reads as cut).
 #[cfg(feature = "std")]
 #[derive(Debug)]
 pub struct LogWriter<W: std::io::Write> {
     out: W,
     buf: [u8; MAX_RECORD_BYTES],
     records: u64,
+    checksum: crc32fast::Hasher,
 }
 
 #[cfg(feature = "std")]
@@ -506,6 +780,7 @@ impl<W: std::io::Write> LogWriter<W> {
             out,
             buf,
             records: 0,
+            checksum: crc32fast::Hasher::new(),
         })
     }
 
@@ -514,8 +789,23 @@ impl<W: std::io::Write> LogWriter<W> {
         let n = encode_record(rec, &mut self.buf).map_err(std::io::Error::other)?;
         self.out.write_all(&self.buf[..n])?;
         self.out.flush()?;
+        self.checksum.update(&self.buf[..n]);
         self.records += 1;
         Ok(())
+    }
+
+    /// The clean shutdown: write the trailer (the record count and the running checksum), flush,
+    /// and return the writer. A log without it reads as cut ([`LogError::Cut`]).
+    pub fn finish(mut self) -> std::io::Result<W> {
+        let n = encode_trailer(
+            self.records,
+            self.checksum.clone().finalize(),
+            &mut self.buf,
+        )
+        .map_err(std::io::Error::other)?;
+        self.out.write_all(&self.buf[..n])?;
+        self.out.flush()?;
+        Ok(self.out)
     }
 
     /// Records written so far.
@@ -523,7 +813,8 @@ impl<W: std::io::Write> LogWriter<W> {
         self.records
     }
 
-    /// The underlying writer.
+    /// The underlying writer, **without** the trailer (the log reads as cut after the records
+    /// written: what a crash leaves; [`LogWriter::finish`] is the clean shutdown).
     pub fn into_inner(self) -> W {
         self.out
     }
@@ -583,9 +874,11 @@ mod tests {
                 ..TaskReport::default()
             }),
             operator: 0,
+            link_faults: if tick == 4 { link_fault::TASK_BLOCK } else { 0 },
         }
     }
 
+    /// A log of `n` records, cut after them (no trailer).
     fn log(n: u64) -> Vec<u8> {
         let mut w = LogWriter::new(Vec::new(), &meta()).unwrap();
         for t in 0..n {
@@ -594,11 +887,135 @@ mod tests {
         w.into_inner()
     }
 
+    /// A log of `n` records with its trailer (a clean shutdown).
+    fn finished_log(n: u64) -> Vec<u8> {
+        let mut w = LogWriter::new(Vec::new(), &meta()).unwrap();
+        for t in 0..n {
+            w.write(&record(t, t as f32 * 0.25)).unwrap();
+        }
+        w.finish().unwrap()
+    }
+
+    /// Read to the end: the records (prefix) and how the log ended.
+    fn read(bytes: &[u8]) -> (Vec<Result<TickRecord, LogError>>, LogEnd) {
+        let (_, start) = decode_header(bytes).unwrap();
+        let mut it = records(bytes, start);
+        let got: Vec<_> = it.by_ref().collect();
+        (got, it.end())
+    }
+
+    /// Byte offset of record `k`.
+    fn offset_of(bytes: &[u8], k: usize) -> usize {
+        let (_, mut at) = decode_header(bytes).unwrap();
+        for _ in 0..k {
+            at += 8 + u32_at(bytes, at).unwrap() as usize;
+        }
+        at
+    }
+
+    #[test]
+    fn a_finished_log_is_complete_and_a_log_cut_at_a_record_boundary_is_not() {
+        let whole = finished_log(10);
+        let (got, end) = read(&whole);
+        assert_eq!(got.len(), 10);
+        assert!(got.iter().all(Result::is_ok));
+        assert_eq!(end, LogEnd::Complete { records: 10 });
+        assert_eq!(end.to_string(), "complete (10 records, trailer verified)");
+        // Cut exactly after record 6 (a kill between two ticks): the 6 records are the prefix,
+        // the end says cut at record 6, not complete.
+        let cut = &whole[..offset_of(&whole, 6)];
+        let (got, end) = read(cut);
+        assert_eq!(got.len(), 6);
+        assert!(got.iter().all(Result::is_ok));
+        assert_eq!(end, LogEnd::Incomplete(LogError::Cut { records: 6 }));
+        assert!(
+            end.to_string()
+                .starts_with("log is cut at record 6: no trailer"),
+            "{end}"
+        );
+        // A trailer cut short is no trailer.
+        for keep in [1, 4, 12, TRAILER_BYTES - 1] {
+            let (got, end) = read(&whole[..whole.len() - TRAILER_BYTES + keep]);
+            assert_eq!(got.len(), 10);
+            assert_eq!(
+                end,
+                LogEnd::Incomplete(LogError::Cut { records: 10 }),
+                "{keep}"
+            );
+        }
+        // No records at all, no trailer.
+        assert_eq!(
+            read(&log(0)).1,
+            LogEnd::Incomplete(LogError::Cut { records: 0 })
+        );
+        assert_eq!(read(&finished_log(0)).1, LogEnd::Complete { records: 0 });
+    }
+
+    #[test]
+    fn the_trailer_is_checked_against_the_records() {
+        let whole = finished_log(5);
+        // A corrupted byte in a record: named by that record's checksum.
+        let mut bad = whole.clone();
+        let at = offset_of(&bad, 3);
+        bad[at + 11] ^= 0x08;
+        let (got, end) = read(&bad);
+        assert_eq!(got.len(), 4);
+        let want = LogError::Corrupt {
+            record: 3,
+            offset: at as u64,
+        };
+        assert_eq!(got[3], Err(want));
+        assert_eq!(end, LogEnd::Incomplete(want));
+        assert!(want.to_string().contains("record 3") && want.to_string().contains("checksum"));
+        // A record removed whole (every CRC still valid): the trailer's count and checksum say so.
+        let (r2, r3) = (offset_of(&whole, 2), offset_of(&whole, 3));
+        let mut missing = whole[..r2].to_vec();
+        missing.extend_from_slice(&whole[r3..]);
+        let (got, end) = read(&missing);
+        assert_eq!(got.len(), 4);
+        assert_eq!(
+            end,
+            LogEnd::Incomplete(LogError::TrailerMismatch {
+                records: 4,
+                trailer_records: 5,
+                checksum_matches: false
+            })
+        );
+        // Two records swapped: the count agrees, the running checksum does not.
+        let (r4, r5) = (offset_of(&whole, 4), offset_of(&whole, 5));
+        let mut swapped = whole[..r3].to_vec();
+        swapped.extend_from_slice(&whole[r4..r5]);
+        swapped.extend_from_slice(&whole[r3..r4]);
+        swapped.extend_from_slice(&whole[r5..]);
+        assert_eq!(
+            read(&swapped).1,
+            LogEnd::Incomplete(LogError::TrailerMismatch {
+                records: 5,
+                trailer_records: 5,
+                checksum_matches: false
+            })
+        );
+        // The trailer's own bytes damaged; bytes after it.
+        let mut t = whole.clone();
+        let n = t.len();
+        t[n - 10] ^= 1;
+        assert_eq!(
+            read(&t).1,
+            LogEnd::Incomplete(LogError::BadTrailer { records: 5 })
+        );
+        let mut after = whole.clone();
+        after.push(0);
+        assert_eq!(
+            read(&after).1,
+            LogEnd::Incomplete(LogError::AfterTrailer { offset: n as u64 })
+        );
+    }
+
     #[test]
     fn golden_header_bytes() {
         let mut buf = [0u8; 256];
         let n = encode_header(&meta(), &mut buf).unwrap();
-        assert_eq!(&buf[..12], b"TRACCLOG\x03\x00\x00\x00");
+        assert_eq!(&buf[..12], b"TRACCLOG\x04\x00\x00\x00");
         let len = u32::from_le_bytes([buf[12], buf[13], buf[14], buf[15]]) as usize;
         assert_eq!(n, 20 + len);
         // task (len 8 + "football"), sha (len 64 + hex), τ as f64 LE, dt, backend (len 3 + "sim").
@@ -652,7 +1069,7 @@ mod tests {
             })
         );
         assert_eq!(decode_header(b"NOTALOG!xxxx"), Err(LogError::BadMagic));
-        for version in [0u8, 4] {
+        for version in [0u8, 5] {
             let mut other = log(1);
             other[8] = version;
             let e = decode_header(&other).unwrap_err();
@@ -664,7 +1081,7 @@ mod tests {
             );
             assert!(
                 e.to_string().contains(&format!(
-                    "version {version}: this build reads versions 1 to 3"
+                    "version {version}: this build reads versions 1 to 4"
                 )),
                 "{e}"
             );
@@ -672,7 +1089,7 @@ mod tests {
     }
 
     #[test]
-    fn task_reports_round_trip_and_version_1_logs_still_read() {
+    fn task_reports_round_trip_and_version_1_to_3_logs_still_read() {
         let mut rec = record(4, 0.5);
         rec.task = Some(TaskReport {
             t_s: 5.0 / 30.0,
@@ -694,7 +1111,8 @@ mod tests {
             t_s: 0.25,
             ..Default::default()
         });
-        for version in [1u8, 2] {
+        old.operator = operator::ENABLE;
+        for version in [1u8, 2, 3] {
             let mut bytes = log(0);
             bytes[8] = version;
             let (_, start, v) = decode_header_versioned(&bytes).unwrap();
@@ -703,23 +1121,44 @@ mod tests {
             bytes.extend_from_slice(&(body.len() as u32).to_le_bytes());
             bytes.extend_from_slice(&body);
             bytes.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
-            let got: Vec<_> = records(&bytes, start).collect::<Result<_, _>>().unwrap();
+            let mut it = records(&bytes, start);
+            let got: Vec<_> = it.by_ref().collect::<Result<_, _>>().unwrap();
+            // No trailer before format 4: the end cannot be checked, and is not called cut.
+            assert_eq!(it.end(), LogEnd::Unchecked { records: 1 });
             let mut want = old.clone();
             if version == 1 {
                 want.task = None;
             }
+            if version < 3 {
+                want.operator = 0;
+            }
             assert_eq!(got, vec![want], "version {version}");
-            // Read as this build's version, the same bytes are corrupt.
+            // Read as this build's version, the same bytes do not decode.
             let strict: Vec<_> = records_of_version(&bytes, start, FORMAT_VERSION).collect();
             assert!(matches!(
                 strict[0],
-                Err(LogError::Corrupt { record: 0, .. })
+                Err(LogError::Undecodable { record: 0, .. })
             ));
         }
     }
 
-    /// `rec` encoded as format `version` (1 or 2) wrote it.
+    /// `rec` encoded as format `version` (1, 2 or 3) wrote it.
     fn legacy_body(rec: &TickRecord, version: u8) -> Vec<u8> {
+        if version == 3 {
+            return postcard::to_allocvec(&TickRecordV3 {
+                tick: rec.tick,
+                t_ns: rec.t_ns,
+                state: rec.state,
+                estop: rec.estop,
+                obs: rec.obs.clone(),
+                action: rec.action,
+                command: rec.command,
+                safety: rec.safety,
+                task: rec.task,
+                operator: rec.operator,
+            })
+            .unwrap();
+        }
         let state = rec.state.map(|s| LowStateV2 {
             tick: s.tick,
             stamp_ns: s.stamp_ns,

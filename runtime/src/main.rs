@@ -16,17 +16,29 @@
 //!   that every command is bit-identical.
 //! - `runtime eval LOG [--spec SPEC | --task T] [--json OUT]`: the run's verdict from its log
 //!   alone (Table IV success, survival, when the hold was met; `runtime::app::evaluate_log`).
+//! - `runtime soak --minutes M --seed S --out DIR`: the fault soak (`soak.rs`).
+//!
+//! SIGINT and SIGTERM (and `q` with `--keyboard`) e-stop every run: the controller damps with
+//! the reason logged, sends damping for a second and ends with its log complete. Every numeric
+//! flag is range-checked before anything runs; the message names the flag and its range.
 
 mod bench;
+mod soak;
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use g1_model::mjcf::{Scene, Task};
-use hal::shm::{ShmRobot, serve_lockstep};
-use runtime::app::{self, BackendOptions, RunOptions};
+use hal::shm::{ServeOptions, ServeStats, Serving, ShmRobot};
+use hal::{GuardEvent, LowState, TaskState};
+use runtime::app::{self, BackendOptions, EStopInput, RunOptions};
 use task::TaskSpec;
+
+// The range checks of every numeric flag (`g1_model::flags`, shared with the trainer).
+use g1_model::flags as check;
 
 #[derive(Parser)]
 #[command(
@@ -80,17 +92,17 @@ struct RunArgs {
     reference: Option<PathBuf>,
     /// Release time τ, s: the reference block is masked from then on (default: the policy
     /// file's τ*, else the middle of its PoNR window).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = check::non_negative_s)]
     tau: Option<f64>,
     /// Run length, s (default: τ + the spec's time after the release with a spec, else 5 s).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = check::positive_s)]
     duration: Option<f64>,
     /// With a reference, the sim world starts where `trainer eval`'s episode I starts (the
     /// reference's first frame plus that episode's seeded joint noise).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = check::episode)]
     episode: usize,
     /// Half-width of the start's joint noise, rad (the trainer's default).
-    #[arg(long, default_value_t = app::DEFAULT_RESET_NOISE_RAD)]
+    #[arg(long, default_value_t = app::DEFAULT_RESET_NOISE_RAD, allow_negative_numbers = true, value_parser = check::noise_rad)]
     reset_noise_rad: f64,
     /// Tick log to write.
     #[arg(long)]
@@ -99,7 +111,7 @@ struct RunArgs {
     #[arg(long, default_value = "g1")]
     link: String,
     /// Lockstep shm: how long a read waits for the next state, ms.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true, value_parser = check::timeout_ms)]
     state_timeout_ms: u64,
     /// Real time: pace the loop at 30 Hz on the wall clock (absolute deadlines) and read the
     /// newest state without waiting (pair with `sim-server --realtime`). Without it the loop
@@ -117,12 +129,12 @@ struct RunArgs {
     /// velocity is then refused).
     #[arg(long)]
     no_estimator: bool,
-    /// `--backend g1`: read the operator's keys from standard input (`s` start, `e` enable,
-    /// `q` e-stop); Ctrl-C e-stops too.
+    /// Read the operator's keys from standard input (`q` e-stop; `--backend g1`: `s` start,
+    /// `e` enable too); Ctrl-C and SIGTERM e-stop every run.
     #[arg(long)]
     keyboard: bool,
     /// `--backend g1`: damp and exit if the policy is not enabled within this, s.
-    #[arg(long, default_value_t = 120.0)]
+    #[arg(long, default_value_t = 120.0, allow_negative_numbers = true, value_parser = check::positive_s)]
     max_wait: f64,
 }
 
@@ -140,7 +152,7 @@ enum Cmd {
         #[arg(long, default_value = "g1")]
         link: String,
         /// Exit after this long without a command, s (lockstep), or run this long (real time).
-        #[arg(long, default_value_t = 5.0)]
+        #[arg(long, default_value_t = 5.0, allow_negative_numbers = true, value_parser = check::positive_s)]
         idle_timeout: f64,
         /// Real-time mode: step at 30 Hz on the wall clock with the newest command, instead of
         /// waiting for each command (lockstep).
@@ -153,27 +165,38 @@ enum Cmd {
         #[arg(long, default_value = "lo")]
         network_interface: String,
         /// DDS: the robot type reported in `mode_machine` (commands must carry it back).
-        #[arg(long, default_value_t = hal::unitree::MODE_MACHINE_G1_29DOF_REV_1_0)]
+        #[arg(long, default_value_t = hal::unitree::MODE_MACHINE_G1_29DOF_REV_1_0, allow_negative_numbers = true, value_parser = check::mode_machine)]
         mode_machine: u8,
         /// DDS: run this long, s.
-        #[arg(long, default_value_t = 60.0)]
+        #[arg(long, default_value_t = 60.0, allow_negative_numbers = true, value_parser = check::positive_s)]
         duration: f64,
-        /// DDS: hang the robot in a gantry until this time, s.
-        #[arg(long, default_value_t = 0.0)]
+        /// Hang the robot in a gantry (pelvis pinned at its start pose after every control
+        /// period) until this time, s (DDS: on the operator's clock, from the first command;
+        /// shared memory: of the served periods; 0: no gantry).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = check::non_negative_s)]
         gantry_until: f64,
         /// DDS: the wireless remote's script, `TIME:BUTTON[+BUTTON],…` (e.g. `1:start,4:a`).
         #[arg(long, default_value = "")]
         remote: String,
         /// DDS: corrupt the CRC of every n-th state (0: never).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = check::count)]
         corrupt_every: u64,
         /// DDS: inject a fault from a time on: `T:winding=MOTOR=C`, `T:casing=MOTOR=C`,
         /// `T:silence` (repeatable).
         #[arg(long)]
         fault: Vec<String>,
-        /// DDS: write the run's counters here (JSON).
+        /// Write the run's counters here (JSON; shared memory: at exit, with what the command
+        /// guard caught).
         #[arg(long)]
         stats: Option<PathBuf>,
+        /// Shared memory, real time: damp (kp 0, the deploy damping kd) after more than this
+        /// many control periods without a fresh command (the controller died or hung).
+        #[arg(long, default_value_t = 3, allow_negative_numbers = true, value_parser = check::periods)]
+        command_watchdog_periods: u32,
+        /// Shared memory: inject a fault into the published states from a control period on,
+        /// `KIND@PERIOD` (kinds: nan, inf, stale-seq, frozen, task-block; the soak's).
+        #[arg(long)]
+        inject: Option<String>,
     },
     /// The DDS bridge: the robot's `rt/lowstate` / `rt/lowcmd` on one side, the controller's
     /// iceoryx2 link on the other (started by `--backend g1`).
@@ -185,17 +208,32 @@ enum Cmd {
         #[arg(long, default_value = "g1")]
         link: String,
         /// Listen this long for another `rt/lowcmd` publisher before starting, s.
-        #[arg(long, default_value_t = 1.5)]
+        #[arg(long, default_value_t = 1.5, allow_negative_numbers = true, value_parser = check::non_negative_s)]
         discovery: f64,
         /// Exit when the controller sent nothing for this long, s.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, allow_negative_numbers = true, value_parser = check::positive_s)]
         idle: f64,
     },
     /// Benchmark: tick compute time, shared-memory round trip, 30 Hz loop jitter.
     Bench {
         /// Seconds of the real-time jitter measurement.
-        #[arg(long, default_value_t = 60.0)]
+        #[arg(long, default_value_t = 60.0, allow_negative_numbers = true, value_parser = check::positive_s)]
         seconds: f64,
+    },
+    /// The fault soak: the runtime against the real-time shared-memory sim server, segment
+    /// after segment, each with one fault injected at a seeded tick (server killed and
+    /// restarted, NaN / inf in the state, stale sequence numbers, a frozen state, a corrupted
+    /// task block); prints faults injected vs caught as a markdown table and writes it as CSV.
+    Soak {
+        /// Real time to soak for, min (at least one segment of every fault kind runs).
+        #[arg(long, default_value_t = 10.0, allow_negative_numbers = true, value_parser = check::minutes)]
+        minutes: f64,
+        /// Seed of the fault schedule.
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = check::seed)]
+        seed: u64,
+        /// Folder for the segments' logs, the servers' counters and `soak.csv`.
+        #[arg(long, default_value = "out/soak")]
+        out: PathBuf,
     },
     /// Re-run the controller on a log's states and verify every command bit for bit.
     Replay {
@@ -238,12 +276,23 @@ fn main() -> Result<()> {
             policy,
             reference,
         }) => {
-            let verified = app::replay(&log, &policy, reference.as_deref())?;
+            let r = app::replay_report(&log, &policy, reference.as_deref())?;
             println!(
-                "replay: {verified} ticks of {} verified bit-identical",
+                "replay: {} ticks of {} verified bit-identical",
+                r.verified,
                 log.display()
             );
-            Ok(())
+            println!("  log: {}", r.end);
+            match r.end {
+                runtime::log::LogEnd::Complete { .. } | runtime::log::LogEnd::Unchecked { .. } => {
+                    Ok(())
+                }
+                end => bail!(
+                    "{}: verified {} records bit-identical, then: {end}",
+                    log.display(),
+                    r.verified
+                ),
+            }
         }
         Some(Cmd::SimServer {
             task,
@@ -260,6 +309,8 @@ fn main() -> Result<()> {
             corrupt_every,
             fault,
             stats,
+            command_watchdog_periods,
+            inject,
         }) => {
             let spec = spec_of(spec.as_deref())?;
             let (task, scene) = app::task_and_scene(task, spec.as_ref())?;
@@ -289,17 +340,29 @@ fn main() -> Result<()> {
                     &stop,
                 )?;
                 println!(
-                    "sim-server: {} periods, {} states ({} corrupted), {} commands applied, {} ignored for mode_machine, {} corrupt",
+                    "sim-server: {} periods, {} states ({} corrupted), {} commands applied, {} ignored for mode_machine, {} corrupt, {} non-finite (damped)",
                     s.periods,
                     s.states_published,
                     s.states_corrupted,
                     s.commands_applied,
                     s.commands_wrong_mode_machine,
-                    s.commands_corrupt
+                    s.commands_corrupt,
+                    s.commands_non_finite
                 );
                 return Ok(());
             }
-            sim_server(task, &scene, &link, idle_timeout, realtime)
+            let inject = inject.as_deref().map(soak::Injection::parse).transpose()?;
+            sim_server(&ShmServer {
+                task,
+                scene: &scene,
+                link: &link,
+                idle_timeout_s: idle_timeout,
+                realtime,
+                stats: stats.as_deref(),
+                command_watchdog_periods,
+                inject,
+                gantry_until_s: gantry_until,
+            })
         }
         Some(Cmd::Bridge {
             network_interface,
@@ -316,12 +379,17 @@ fn main() -> Result<()> {
                 &stop,
             )?;
             eprintln!(
-                "bridge: {} states forwarded, {} dropped (bad CRC), {} commands sent, {} held",
-                s.states_forwarded, s.states_dropped, s.commands_sent, s.commands_held
+                "bridge: {} states forwarded, {} dropped (bad CRC), {} commands sent, {} held, {} non-finite (damping sent instead)",
+                s.states_forwarded,
+                s.states_dropped,
+                s.commands_sent,
+                s.commands_held,
+                s.commands_non_finite
             );
             Ok(())
         }
         Some(Cmd::Bench { seconds }) => bench::run(seconds),
+        Some(Cmd::Soak { minutes, seed, out }) => soak::run(minutes, seed, &out),
         Some(Cmd::Eval {
             log,
             spec,
@@ -355,6 +423,7 @@ fn run(args: &RunArgs) -> Result<()> {
         episode: args.episode,
         reset_noise_rad: args.reset_noise_rad,
         realtime: args.realtime,
+        estop: EStopInput::on(estop_source(args.keyboard, None)),
         ..RunOptions::sim(task, policy, log)
     };
     let s = app::run(&opts)?;
@@ -378,11 +447,29 @@ fn run(args: &RunArgs) -> Result<()> {
         None => println!("  safety: running throughout"),
         Some((tick, reason)) => println!("  safety: damping from tick {tick} ({reason:?})"),
     }
-    println!("  log: {} ({} records)", opts.log.display(), s.records);
+    println!("  faults: {}", s.faults);
+    println!(
+        "  log: {} ({} records, complete: trailer written)",
+        opts.log.display(),
+        s.records
+    );
     if let Some(v) = &s.verdict {
         println!("  {v}");
     }
     Ok(())
+}
+
+/// The e-stop flag of a run: SIGINT/SIGTERM, and with `keyboard` the operator's `q` (the
+/// deploy run's `s`/`e` go to `bits` when given).
+fn estop_source(keyboard: bool, bits: Option<Arc<AtomicU8>>) -> Arc<AtomicBool> {
+    let flag = runtime::robot::signal_flag();
+    if keyboard {
+        runtime::deploy_run::keyboard(
+            bits.unwrap_or_else(|| Arc::new(AtomicU8::new(0))),
+            Arc::clone(&flag),
+        );
+    }
+    flag
 }
 
 /// `--backend g1`: the deploy loop through the DDS bridge.
@@ -420,7 +507,12 @@ fn run_g1(args: &RunArgs, task: Task, policy: PathBuf, log: PathBuf) -> Result<(
         None => println!("  safety: running throughout"),
         Some((tick, reason)) => println!("  safety: damping from tick {tick} ({reason:?})"),
     }
-    println!("  log: {} ({} records)", log.display(), s.records);
+    println!("  faults: {}", s.faults);
+    println!(
+        "  log: {} ({} records, complete: trailer written)",
+        log.display(),
+        s.records
+    );
     Ok(())
 }
 
@@ -453,57 +545,199 @@ fn eval(log: &Path, spec: Option<&str>, task: Option<Task>, json: Option<&Path>)
         std::fs::write(path, text + "\n").with_context(|| format!("write {}", path.display()))?;
         println!("  json: {}", path.display());
     }
+    if !verdict.complete && verdict.format_version >= runtime::log::FIRST_VERSION_WITH_TRAILER {
+        bail!(
+            "{name}: {}: the verdict above covers the {} records before it only",
+            verdict.log_end,
+            verdict.ticks
+        );
+    }
     Ok(())
 }
 
-fn sim_server(
+/// `runtime sim-server` over shared memory.
+struct ShmServer<'a> {
     task: Task,
-    scene: &Scene,
-    link: &str,
+    scene: &'a Scene,
+    link: &'a str,
     idle_timeout_s: f64,
     realtime: bool,
-) -> Result<()> {
-    let mut hal = app::SimRobot::new(
-        scene,
-        &g1_sim::RobotState::at_rest(&g1_model::pose::DEFAULT_STANDING),
-    )?;
-    let mut end = ShmRobot::open(link, std::time::Duration::from_secs_f64(idle_timeout_s))?;
-    let dim = g1_model::contract::Layout::new(task).task_dim();
-    let mode = if realtime {
+    stats: Option<&'a Path>,
+    command_watchdog_periods: u32,
+    inject: Option<soak::Injection>,
+    gantry_until_s: f64,
+}
+
+/// The shm sim server's hooks: the task layer's block (a failure is counted and logged, and the
+/// block published empty, so the controller damps), fault injection, the guard's log, a signal.
+struct ServerHooks {
+    dim: usize,
+    stop: Arc<AtomicBool>,
+    task_block_faults: u64,
+    inject: Option<soak::Injection>,
+    injected_at: Option<u64>,
+    frozen: Option<LowState>,
+    /// Periods the gantry holds the pelvis, and where.
+    gantry: Option<(u64, g1_sim::RobotState)>,
+    periods_run: u64,
+}
+
+impl Serving<app::SimRobot> for ServerHooks {
+    fn task_block(&mut self, robot: &app::SimRobot, values: &mut [f32; 16]) -> u32 {
+        match robot.tracker().write_block(&mut values[..self.dim]) {
+            Ok(()) => self.dim as u32,
+            Err(e) => {
+                self.task_block_faults += 1;
+                if self.task_block_faults == 1 {
+                    eprintln!(
+                        "sim-server: the task layer failed ({e}): publishing no task block (the controller damps)"
+                    );
+                }
+                0
+            }
+        }
+    }
+
+    fn before_publish(
+        &mut self,
+        period: u64,
+        state: &mut LowState,
+        task: &mut TaskState,
+        link: &mut ShmRobot,
+    ) {
+        if let Some(inj) = self.inject
+            && period >= inj.period
+        {
+            if self.injected_at.is_none() {
+                self.injected_at = Some(period);
+                eprintln!("sim-server: period {period}: injecting {}", inj.describe());
+            }
+            inj.apply(period, state, task, link, &mut self.frozen);
+        }
+    }
+
+    fn after_write(&mut self, robot: &mut app::SimRobot) -> Result<(), hal::HalError> {
+        self.periods_run += 1;
+        if let Some((until, pinned)) = &self.gantry
+            && self.periods_run <= *until
+        {
+            let mut s = robot.hal().world().state();
+            s.pelvis_in_world_m = pinned.pelvis_in_world_m;
+            s.pelvis_quat_wxyz = pinned.pelvis_quat_wxyz;
+            s.pelvis_lin_vel_in_world_m_s = [0.0; 3];
+            s.pelvis_ang_vel_in_body_rad_s = [0.0; 3];
+            robot
+                .hal_mut()
+                .world_mut()
+                .reset(&s)
+                .map_err(|_| hal::HalError::Backend)?;
+        }
+        Ok(())
+    }
+
+    fn on_guard(&mut self, period: u64, event: GuardEvent) {
+        match event {
+            GuardEvent::NonFinite => eprintln!(
+                "sim-server: period {period}: a command with a NaN or infinity: damping instead"
+            ),
+            GuardEvent::WatchdogTrip { periods } => eprintln!(
+                "sim-server: period {period}: no command for {periods} periods: damping (kp 0) until one comes"
+            ),
+            GuardEvent::Applied | GuardEvent::Repeated | GuardEvent::Damping => {}
+        }
+    }
+
+    fn stop(&mut self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+}
+
+/// What the shm sim server did (`--stats`).
+#[derive(serde::Serialize)]
+struct ShmServerStats {
+    mode: &'static str,
+    periods: u64,
+    guard: hal::GuardStats,
+    damping_kd: f32,
+    command_watchdog_periods: Option<u32>,
+    task_block_faults: u64,
+    injected: Option<String>,
+    injected_at: Option<u64>,
+}
+
+fn sim_server(o: &ShmServer) -> Result<()> {
+    let start = g1_sim::RobotState::at_rest(&g1_model::pose::DEFAULT_STANDING);
+    let mut hal = app::SimRobot::new(o.scene, &start)?;
+    let mut end = ShmRobot::open(o.link, std::time::Duration::from_secs_f64(o.idle_timeout_s))?;
+    let mode = if o.realtime {
         "real time, 30 Hz"
     } else {
         "lockstep"
     };
-    println!("sim-server: `{task}` on link `{link}` ({mode})");
-    let mut task_block = |robot: &app::SimRobot, values: &mut [f32; 16]| match robot
-        .tracker()
-        .write_block(&mut values[..dim])
-    {
-        Ok(()) => dim as u32,
-        Err(_) => 0,
+    println!("sim-server: `{}` on link `{}` ({mode})", o.task, o.link);
+    let mut hooks = ServerHooks {
+        dim: g1_model::contract::Layout::new(o.task).task_dim(),
+        stop: runtime::robot::signal_flag(),
+        task_block_faults: 0,
+        inject: o.inject,
+        injected_at: None,
+        frozen: None,
+        gantry: (o.gantry_until_s > 0.0).then(|| {
+            (
+                (o.gantry_until_s / g1_model::CONTROL_DT_S).round() as u64,
+                start,
+            )
+        }),
+        periods_run: 0,
     };
-    if realtime {
-        let n = hal::shm::serve_realtime(
+    let opts = ServeOptions {
+        damping_kd: runtime::deploy::DeployConfig::default().damping_kd,
+        command_watchdog_periods: o.command_watchdog_periods,
+    };
+    let idle = std::time::Duration::from_secs_f64(o.idle_timeout_s);
+    let served: ServeStats = if o.realtime {
+        hal::shm::serve_realtime_with(
             &mut hal,
             &mut end,
-            &mut task_block,
+            &mut hooks,
             std::time::Duration::from_secs_f64(g1_model::CONTROL_DT_S),
-            std::time::Duration::from_secs_f64(idle_timeout_s),
-            || false,
+            idle,
+            &opts,
         )
-        .map_err(|e| anyhow::anyhow!("sim-server: {e}"))?;
-        println!("sim-server: served {n} periods in real time: exiting");
-        return Ok(());
+    } else {
+        hal::shm::serve_lockstep_with(
+            &mut hal,
+            &mut end,
+            &mut hooks,
+            idle,
+            u64::MAX,
+            opts.damping_kd,
+        )
     }
-    let served = serve_lockstep(
-        &mut hal,
-        &mut end,
-        &mut task_block,
-        std::time::Duration::from_secs_f64(idle_timeout_s),
-        u64::MAX,
-        || false,
-    )
     .map_err(|e| anyhow::anyhow!("sim-server: {e}"))?;
-    println!("sim-server: served {served} commands, then idle for {idle_timeout_s} s: exiting");
+    let g = served.guard;
+    println!(
+        "sim-server: served {} periods ({mode}): {} commands applied, {} non-finite refused (damped), {} watchdog trips ({} periods damped), {} task-block faults",
+        served.periods,
+        g.applied,
+        g.non_finite,
+        g.watchdog_trips,
+        g.watchdog_damped_periods,
+        hooks.task_block_faults
+    );
+    if let Some(path) = o.stats {
+        let stats = ShmServerStats {
+            mode: if o.realtime { "realtime" } else { "lockstep" },
+            periods: served.periods,
+            guard: g,
+            damping_kd: opts.damping_kd,
+            command_watchdog_periods: o.realtime.then_some(opts.command_watchdog_periods),
+            task_block_faults: hooks.task_block_faults,
+            injected: o.inject.map(|i| i.describe()),
+            injected_at: hooks.injected_at,
+        };
+        std::fs::write(path, serde_json::to_string_pretty(&stats)? + "\n")
+            .with_context(|| format!("write {}", path.display()))?;
+    }
     Ok(())
 }

@@ -26,7 +26,7 @@ use g1_sim::RobotState;
 use hal::dds::{DdsHal, RobotSide, interface_ipv4};
 use hal::shm::ShmRobot;
 use hal::unitree::{LowStateMsg, button};
-use hal::{Hal, HalError, LowCommand, LowState, Mode, TaskState};
+use hal::{Hal, LowCommand, LowState, Mode, TaskState};
 use serde::Serialize;
 
 use crate::app::SimRobot;
@@ -40,8 +40,25 @@ pub struct BridgeStats {
     pub states_dropped: u64,
     /// Commands sent on `rt/lowcmd`.
     pub commands_sent: u64,
-    /// Commands not sent (before the first valid state, or refused as non-finite).
+    /// Commands not sent (before the first valid state, or the link failed).
     pub commands_held: u64,
+    /// Commands with a NaN or infinity from the controller: the damping command was sent in
+    /// their place.
+    pub commands_non_finite: u64,
+}
+
+/// What the bridge sends for a command from the controller: the command, or — one with a NaN
+/// or infinity — the damping command (kp 0, the deploy damping kd) in its place; `true` when
+/// it was refused.
+pub fn bridge_command(cmd: &LowCommand) -> (LowCommand, bool) {
+    if cmd.is_finite() {
+        (*cmd, false)
+    } else {
+        (
+            LowCommand::damping(cmd.tick, crate::deploy::DeployConfig::default().damping_kd),
+            true,
+        )
+    }
 }
 
 /// Run the bridge until `stop` is set, or `idle` passes with no command after the controller's
@@ -73,7 +90,20 @@ pub fn bridge(
         }
         stats.states_dropped = dds.link().dropped();
         if let Some(cmd) = shm.newest_command() {
-            match dds.write(&cmd) {
+            // The controller never sends a non-finite command (its link refuses them); one that
+            // arrives anyway is not dropped — the robot would keep its last command — but
+            // answered with damping.
+            let (send, refused) = bridge_command(&cmd);
+            if refused {
+                stats.commands_non_finite += 1;
+                if stats.commands_non_finite == 1 {
+                    eprintln!(
+                        "bridge: a command with a NaN or infinity (tick {}): sending damping instead",
+                        cmd.tick
+                    );
+                }
+            }
+            match dds.write(&send) {
                 Ok(()) => stats.commands_sent += 1,
                 Err(_) => stats.commands_held += 1,
             }
@@ -114,7 +144,11 @@ impl RemoteScript {
             let t: f64 = t
                 .trim()
                 .parse()
-                .map_err(|_| anyhow!("--remote `{item}`: `{t}` is not a time in s"))?;
+                .ok()
+                .filter(|t: &f64| t.is_finite() && *t >= 0.0)
+                .ok_or_else(|| {
+                    anyhow!("--remote `{item}`: `{t}` is not a time in s (finite, ≥ 0)")
+                })?;
             let mut bits = 0u16;
             for name in names.split('+') {
                 bits |= match name.trim().to_ascii_lowercase().as_str() {
@@ -180,7 +214,9 @@ impl Fault {
             .ok_or_else(|| anyhow!("--fault `{s}`: expected TIME:FAULT"))?;
         let t: f64 = t
             .parse()
-            .map_err(|_| anyhow!("--fault `{s}`: `{t}` is not a time in s"))?;
+            .ok()
+            .filter(|t: &f64| t.is_finite() && *t >= 0.0)
+            .ok_or_else(|| anyhow!("--fault `{s}`: `{t}` is not a time in s (finite, ≥ 0)"))?;
         let parts: Vec<&str> = what.split('=').collect();
         let num = |i: usize| -> Result<i64> {
             parts
@@ -188,14 +224,28 @@ impl Fault {
                 .and_then(|x| x.parse().ok())
                 .ok_or_else(|| anyhow!("--fault `{s}`: expected KIND=MOTOR=CELSIUS"))
         };
+        let motor = |i: usize| -> Result<usize> {
+            let m = num(i)?;
+            usize::try_from(m)
+                .ok()
+                .filter(|m| *m < g1_model::NUM_JOINTS)
+                .ok_or_else(|| anyhow!("--fault `{s}`: motor {m} is not 0 to 28"))
+        };
+        let celsius = |i: usize| -> Result<i16> {
+            let c = num(i)?;
+            i16::try_from(c)
+                .ok()
+                .filter(|c| (-50..=300).contains(c))
+                .ok_or_else(|| anyhow!("--fault `{s}`: {c} °C is not -50 to 300"))
+        };
         let f = match parts[0] {
             "winding" => Fault::Winding {
-                motor: num(1)?.clamp(0, 28) as usize,
-                c: num(2)? as i16,
+                motor: motor(1)?,
+                c: celsius(2)?,
             },
             "casing" => Fault::Casing {
-                motor: num(1)?.clamp(0, 28) as usize,
-                c: num(2)? as i16,
+                motor: motor(1)?,
+                c: celsius(2)?,
             },
             "silence" => Fault::Silence,
             other => bail!("--fault `{s}`: no fault `{other}` (winding, casing, silence)"),
@@ -245,6 +295,9 @@ pub struct DdsSimStats {
     pub commands_wrong_mode_machine: u64,
     /// Commands ignored for a bad CRC / length.
     pub commands_corrupt: u64,
+    /// Commands with a NaN or infinity (valid CRC): refused, the damping command applied in
+    /// their place (kp 0, the deploy damping kd).
+    pub commands_non_finite: u64,
     /// The `mode_machine` reported.
     pub mode_machine: u8,
     /// Whether the last applied command was the damping command (kp 0, kd > 0 everywhere).
@@ -352,8 +405,22 @@ pub fn dds_sim_server(
                 }
                 Ok(m) => {
                     operator_t0.get_or_insert(t_s);
-                    cmd = m.to_command(state.tick);
-                    stats.commands_applied += 1;
+                    let got = m.to_command(state.tick);
+                    if got.is_finite() {
+                        cmd = got;
+                        stats.commands_applied += 1;
+                    } else {
+                        // Not dropped (the motors would keep the last command): damped.
+                        cmd = LowCommand::damping(
+                            state.tick,
+                            crate::deploy::DeployConfig::default().damping_kd,
+                        );
+                        stats.commands_non_finite += 1;
+                        eprintln!(
+                            "sim-server: period {n}: a command with a NaN or infinity: damping instead ({} so far)",
+                            stats.commands_non_finite
+                        );
+                    }
                     let damping = cmd.mode == Mode::Enabled
                         && cmd.motors.iter().all(|m| m.kp == 0.0 && m.kd > 0.0);
                     stats.last_command_damping = damping;
@@ -363,10 +430,9 @@ pub fn dds_sim_server(
                 }
             }
         }
-        match robot.write(&cmd) {
-            Ok(()) | Err(HalError::InvalidCommand) => {}
-            Err(e) => bail!("sim-server: the simulation failed: {e}"),
-        }
+        robot
+            .write(&cmd)
+            .map_err(|e| anyhow!("sim-server: the simulation failed: {e}"))?;
         if opts.gantry_until_s > 0.0 && op_s < opts.gantry_until_s {
             let mut s = robot.hal().world().state();
             s.pelvis_in_world_m = pinned.pelvis_in_world_m;
@@ -415,6 +481,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_bridge_sends_damping_for_a_non_finite_command() {
+        let mut cmd = LowCommand::damping(7, 2.0);
+        cmd.motors[4].kp = 40.0;
+        assert_eq!(bridge_command(&cmd), (cmd, false));
+        cmd.motors[9].tau_ff_nm = f32::NEG_INFINITY;
+        let (sent, refused) = bridge_command(&cmd);
+        assert!(refused);
+        assert_eq!(sent.tick, 7);
+        assert!(sent.motors.iter().all(|m| m.kp == 0.0 && m.kd == 8.0));
+        assert_eq!(sent.mode, Mode::Enabled);
+    }
+
+    #[test]
     fn remote_scripts_and_faults_parse() {
         let r = RemoteScript::parse("1:start, 4.5:a,20:l2+b").unwrap();
         assert_eq!(r.buttons_at(0.99), 0);
@@ -430,5 +509,15 @@ mod tests {
         );
         assert_eq!(Fault::parse("2.5:silence").unwrap(), (2.5, Fault::Silence));
         assert!(Fault::parse("2:melt").is_err());
+        for bad in [
+            "nan:silence",
+            "-1:silence",
+            "inf:silence",
+            "1:winding=29=130",
+            "1:casing=3=99999",
+        ] {
+            assert!(Fault::parse(bad).is_err(), "{bad}");
+        }
+        assert!(RemoteScript::parse("nan:start").is_err());
     }
 }

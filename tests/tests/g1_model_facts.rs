@@ -1,18 +1,19 @@
-//! The typed G1 tables against the fact sheets in `../shared/g1/` (skipped, saying so, when the
-//! folder is absent).
+//! The typed G1 tables against the fact sheets in `../shared/g1/` (compiled as ignored, with the
+//! reason, when the folder is absent at build time: `build/test_data.rs`).
 
 use g1_model::{BODIES, JOINTS};
 
-fn csv(name: &str) -> Option<Vec<Vec<String>>> {
-    let path = tracc_tests::shared_dir()?.join("g1").join(name);
-    let text = std::fs::read_to_string(&path).ok()?;
+fn csv(name: &str) -> Vec<Vec<String>> {
+    let path = tracc_tests::shared_dir()
+        .expect("the build found ../shared; it is gone")
+        .join("g1")
+        .join(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     // No quoted fields in the columns we compare precede a quoted one in joints.csv / bodies.csv.
-    Some(
-        text.lines()
-            .skip(1)
-            .map(|l| l.split(',').map(str::to_string).collect())
-            .collect(),
-    )
+    text.lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
 }
 
 fn nums(s: &str) -> Vec<f64> {
@@ -22,10 +23,12 @@ fn nums(s: &str) -> Vec<f64> {
 }
 
 #[test]
+#[cfg_attr(
+    not(tracc_shared_g1),
+    ignore = "../shared/g1/ (the G1 fact tables) is absent when this was built"
+)]
 fn joints_match_joints_csv() {
-    let Some(rows) = csv("joints.csv") else {
-        return;
-    };
+    let rows = csv("joints.csv");
     assert_eq!(rows.len(), JOINTS.len());
     for (row, j) in rows.iter().zip(&JOINTS) {
         assert_eq!(row[0].parse::<usize>().expect("index"), j.id.index());
@@ -57,10 +60,12 @@ fn joints_match_joints_csv() {
 }
 
 #[test]
+#[cfg_attr(
+    not(tracc_shared_g1),
+    ignore = "../shared/g1/ (the G1 fact tables) is absent when this was built"
+)]
 fn gains_match_pd_gains_csv() {
-    let Some(rows) = csv("pd_gains.csv") else {
-        return;
-    };
+    let rows = csv("pd_gains.csv");
     for (row, j) in rows.iter().zip(&JOINTS) {
         assert_eq!(row[1], j.name);
         let kp: f64 = row[11].parse().expect("kp");
@@ -79,10 +84,12 @@ fn gains_match_pd_gains_csv() {
 }
 
 #[test]
+#[cfg_attr(
+    not(tracc_shared_g1),
+    ignore = "../shared/g1/ (the G1 fact tables) is absent when this was built"
+)]
 fn bodies_match_bodies_csv() {
-    let Some(rows) = csv("bodies.csv") else {
-        return;
-    };
+    let rows = csv("bodies.csv");
     assert_eq!(rows.len(), BODIES.len());
     for (row, b) in rows.iter().zip(&BODIES) {
         assert_eq!(row[0], b.name);

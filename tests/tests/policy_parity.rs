@@ -350,8 +350,7 @@ fn bad_policy_files_are_refused_with_a_clear_message() {
     model.metadata_props.clear();
     let e = refuse(&onnx::to_bytes(&model).expect("encode"), "foreign.onnx");
     assert!(
-        e.contains("foreign.onnx") && e.contains("tracc.format` is missing")
-            || e.contains("is missing"),
+        e.contains("foreign.onnx") && e.contains("metadata key `tracc.format` is missing"),
         "{e}"
     );
 
@@ -362,6 +361,17 @@ fn bad_policy_files_are_refused_with_a_clear_message() {
         .expect_err("refused")
         .to_string();
     assert!(e.contains("cut.safetensors"), "{e}");
+    // So does a release time that is not a time (a NaN parses as f64).
+    let mut nan = ckpt.clone();
+    nan.tau_star_s = Some(f64::NAN);
+    let e =
+        policy_export::Checkpoint::from_bytes(&nan.to_bytes().expect("bytes"), "nan.safetensors")
+            .expect_err("refused")
+            .to_string();
+    assert!(
+        e.contains("nan.safetensors") && e.contains("tracc.tau_star_s"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -2,25 +2,65 @@
 //! ONNX policy exported from freshly initialised weights (no trained policy exists yet): no Rust
 //! heap allocation in steady state, byte-identical logs for identical runs, and damping on an
 //! injected NaN.
+//!
+//! The allocation counter is process-wide, so every test of this binary holds [`SERIAL`] for
+//! its whole run (no test's reset or set-up can fall inside another's counting window), and
+//! only allocations on threads that asked to be counted (the control loop, the in-process robot
+//! end) count, not the test harness's own. A policy that allocates once inside the tick is
+//! caught, which shows the counter can fail.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use g1_model::mjcf::{Scene, Task};
 use hal::sim::SimHal;
 use hal::{Hal, LowState};
 use policy_export::{OnnxPolicy, PolicyConfig, SessionOptions, onnx};
-use runtime::controller::{Controller, ControllerConfig};
+use runtime::controller::{Controller, ControllerConfig, Policy, PolicyFault};
 use runtime::log::{DampingReason, LogMeta, LogWriter, Safety, TickRecord, decode_header, records};
 
 struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
+/// Held by every test of this binary for its whole run.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+thread_local! {
+    /// This thread's allocations count while [`COUNTING`] is on.
+    static COUNTED_THREAD: Cell<bool> = const { Cell::new(false) };
+}
+
+fn counted() -> bool {
+    COUNTING.load(Ordering::Relaxed) && COUNTED_THREAD.try_with(Cell::get).unwrap_or(false)
+}
+
+/// Take this binary's test lock (a failed test poisons it; the next one still runs alone).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Start counting: zero the counter and count this thread's allocations.
+fn start_counting() {
+    COUNTED_THREAD.with(|c| c.set(true));
+    ALLOCS.store(0, Ordering::SeqCst);
+    COUNTING.store(true, Ordering::SeqCst);
+}
+
+/// Stop counting; the allocations counted since [`start_counting`].
+fn stop_counting() -> u64 {
+    COUNTING.store(false, Ordering::SeqCst);
+    COUNTED_THREAD.with(|c| c.set(false));
+    ALLOCS.load(Ordering::SeqCst)
+}
 
 // SAFETY: forwards to the system allocator.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counted() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         // SAFETY: caller's contract.
@@ -31,7 +71,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counted() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         // SAFETY: caller's contract.
@@ -66,9 +106,35 @@ fn meta() -> LogMeta {
     }
 }
 
+/// A policy that allocates once, inside the tick, on its `at`-th call (then behaves as `inner`).
+struct AllocatesOnce<'a> {
+    inner: &'a mut OnnxPolicy,
+    calls: usize,
+    at: usize,
+}
+
+impl Policy for AllocatesOnce<'_> {
+    fn infer(
+        &mut self,
+        obs: &[f32],
+        action: &mut [f32; g1_model::contract::ACTION_DIM],
+    ) -> Result<(), PolicyFault> {
+        self.calls += 1;
+        if self.calls == self.at {
+            std::hint::black_box(Box::new(self.calls));
+        }
+        Policy::infer(&mut *self.inner, obs, action)
+    }
+}
+
 /// Run `ticks` ticks; when the controller enters damping (the untrained policy falls), restart
-/// the episode (fresh world state and controller, both allocation-free). Returns the log.
-fn run(ticks: usize, policy: &mut OnnxPolicy, count_from: Option<usize>) -> (Vec<u8>, u64, usize) {
+/// the episode (fresh world state and controller, both allocation-free). Returns the log, the
+/// allocations counted from tick `count_from` on, and the episodes.
+fn run<P: Policy>(
+    ticks: usize,
+    policy: &mut P,
+    count_from: Option<usize>,
+) -> (Vec<u8>, u64, usize) {
     let mut hal = SimHal::new(&Scene::Flat).expect("sim");
     let start = hal.world().state();
     let mut log = LogWriter::new(Vec::with_capacity(ticks * 2048 + 4096), &meta()).expect("log");
@@ -78,8 +144,7 @@ fn run(ticks: usize, policy: &mut OnnxPolicy, count_from: Option<usize>) -> (Vec
     let mut episodes = 1;
     for k in 0..ticks {
         if Some(k) == count_from {
-            ALLOCS.store(0, Ordering::SeqCst);
-            COUNTING.store(true, Ordering::SeqCst);
+            start_counting();
         }
         let got = hal.read(&mut state).ok().map(|()| &state);
         ctl.tick(got, &[0.0], false, policy, &mut rec);
@@ -91,12 +156,13 @@ fn run(ticks: usize, policy: &mut OnnxPolicy, count_from: Option<usize>) -> (Vec
             episodes += 1;
         }
     }
-    COUNTING.store(false, Ordering::SeqCst);
-    (log.into_inner(), ALLOCS.load(Ordering::SeqCst), episodes)
+    let allocs = stop_counting();
+    (log.into_inner(), allocs, episodes)
 }
 
 #[test]
 fn ten_thousand_ticks_without_heap_allocation_sim_backend_fresh_weights() {
+    let _serial = serial();
     let mut policy = fresh_policy();
     let (log, allocs, episodes) = run(10_100, &mut policy, Some(100));
     assert_eq!(
@@ -115,8 +181,25 @@ fn ten_thousand_ticks_without_heap_allocation_sim_backend_fresh_weights() {
     );
 }
 
+/// The counter can fail: one allocation inside the tick, at tick 150 of the counted window,
+/// is caught (and only that one).
+#[test]
+fn an_allocation_injected_inside_the_tick_is_caught() {
+    let _serial = serial();
+    let mut inner = fresh_policy();
+    let mut policy = AllocatesOnce {
+        inner: &mut inner,
+        calls: 0,
+        at: 150,
+    };
+    let (_, allocs, _) = run(300, &mut policy, Some(100));
+    assert!(policy.calls > 150, "the policy ran {} times", policy.calls);
+    assert_eq!(allocs, 1, "the injected allocation is counted once");
+}
+
 #[test]
 fn identical_runs_give_byte_identical_logs_fresh_weights() {
+    let _serial = serial();
     let mut policy = fresh_policy();
     let (a, _, _) = run(400, &mut policy, None);
     let mut policy = fresh_policy();
@@ -131,6 +214,7 @@ fn identical_runs_give_byte_identical_logs_fresh_weights() {
 
 #[test]
 fn injected_nan_puts_the_controller_into_damping_fresh_weights() {
+    let _serial = serial();
     let mut policy = fresh_policy();
     let mut hal = SimHal::new(&Scene::Flat).expect("sim");
     let mut ctl = Controller::new(ControllerConfig::new(Task::Flat, 2.0));
@@ -162,12 +246,15 @@ fn ten_thousand_ticks_without_heap_allocation_shm_backend_fresh_weights() {
     use std::sync::Arc;
     use std::time::Duration;
 
+    let _serial = serial();
     let mut policy = fresh_policy();
     let link = format!("alloc_{}", std::process::id());
     let stop = Arc::new(AtomicBool::new(false));
     let (server_link, flag) = (link.clone(), Arc::clone(&stop));
     // The robot end runs in a thread of this process, so its allocations would count too.
     let server = std::thread::spawn(move || {
+        // Counted whenever the control loop counts.
+        COUNTED_THREAD.with(|c| c.set(true));
         let mut sim = SimHal::new(&Scene::Flat).expect("sim");
         let start = sim.world().state();
         let mut end = ShmRobot::open(&server_link, Duration::from_secs(10)).expect("robot end");
@@ -199,8 +286,7 @@ fn ten_thousand_ticks_without_heap_allocation_shm_backend_fresh_weights() {
     let mut ran = 0;
     for k in 0..10_100 {
         if k == 100 {
-            ALLOCS.store(0, Ordering::SeqCst);
-            COUNTING.store(true, Ordering::SeqCst);
+            start_counting();
         }
         let got = hal.read(&mut state).ok().map(|()| &state);
         ctl.tick(got, hal.task_block(), false, &mut policy, &mut rec);
@@ -213,8 +299,7 @@ fn ten_thousand_ticks_without_heap_allocation_shm_backend_fresh_weights() {
             ctl = Controller::new(ControllerConfig::new(Task::Flat, 2.0));
         }
     }
-    COUNTING.store(false, Ordering::SeqCst);
-    let allocs = ALLOCS.load(Ordering::SeqCst);
+    let allocs = stop_counting();
     stop.store(true, Ordering::Relaxed);
     let served = server.join().expect("server thread");
     assert_eq!(

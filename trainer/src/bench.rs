@@ -22,7 +22,7 @@ pub struct Args {
     #[arg(long)]
     python: Option<PathBuf>,
     /// Wall seconds per measurement.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     seconds: f64,
     /// Batch sizes.
     #[arg(long, value_delimiter = ',', default_value = "64,512")]
@@ -42,10 +42,10 @@ pub struct Args {
     #[arg(long, default_value = "flat")]
     task: g1_model::mjcf::Task,
     /// Worlds and threads of the candidates' table and the rollout peer.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = g1_model::flags::positive_usize)]
     candidate_worlds: usize,
     /// Threads of the candidates' table and the rollout peer.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = g1_model::flags::positive_usize)]
     candidate_threads: usize,
     /// Only the candidates' table and the rollout peer.
     #[arg(long)]

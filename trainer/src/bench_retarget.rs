@@ -22,10 +22,10 @@ pub struct Args {
     #[arg(long)]
     python: Option<PathBuf>,
     /// Timed repetitions per clip (the median is reported).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = g1_model::flags::positive_usize)]
     repeats: usize,
     /// Peer IK iterations per frame.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = g1_model::flags::positive_usize)]
     peer_iterations: usize,
 }
 

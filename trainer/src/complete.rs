@@ -31,7 +31,7 @@ pub struct FromArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Override the preset's iterations of this stage.
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub iterations: Option<usize>,
     /// Where the network runs: `cpu` or `cuda` (physics stays on the CPU threads).
     #[arg(long, value_enum)]
@@ -48,7 +48,7 @@ pub struct SelectArgs {
     #[command(flatten)]
     pub base: FromArgs,
     /// Evaluation episodes per release time (τ at the window's start, middle and end).
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = g1_model::flags::positive_usize)]
     pub episodes: usize,
 }
 
@@ -80,10 +80,10 @@ pub struct SweepArgs {
     #[arg(long)]
     pub run: Option<PathBuf>,
     /// Grid points over the whole clip (τᵢ = i·T/N, i = 1..N; the window's ends are added).
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = 12, value_parser = g1_model::flags::positive_usize)]
     pub points: usize,
     /// Seeded evaluation episodes per release time.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = g1_model::flags::positive_usize)]
     pub episodes: usize,
     /// Output folder (`sweep.json`, `sweep.csv`, `sweep.png`).
     #[arg(long)]
@@ -104,16 +104,16 @@ pub struct ChainArgs {
     pub unified: PathBuf,
     /// The release time where the completion policy takes over, s (default: the unified
     /// checkpoint's τ*).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = g1_model::flags::non_negative_s)]
     pub tau_star: Option<f64>,
     /// The reward candidate of the completion policy (default: the unified run's).
     #[arg(long)]
     pub candidate: Option<String>,
     /// Start states to collect from the tracker at τ* (default: 4 per world).
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub pool: Option<usize>,
     /// Evaluation episodes of each policy (jerk, success).
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = g1_model::flags::positive_usize)]
     pub episodes: usize,
 }
 

@@ -53,14 +53,14 @@ enum Cmd {
         #[arg(long, default_value = "box-jump")]
         task: Task,
         /// Simulated seconds to stand.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
         seconds: f64,
         /// Output folder (scene MJCF and a per-control-step CSV trace).
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
         /// Fraction of the `small` preset's iterations the demo's pipeline trains (0.5: about
         /// 15 minutes in all on 2 cores).
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, default_value_t = 0.5, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
         budget: f64,
         /// Only the stand: skip the pipeline.
         #[arg(long)]
@@ -120,8 +120,8 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         seed: i64,
         /// Point-of-no-return window `MIN,MAX` in seconds, if the task spec gives one.
-        #[arg(long, value_name = "MIN,MAX")]
-        ponr_window: Option<String>,
+        #[arg(long, value_name = "MIN,MAX", allow_negative_numbers = true, value_parser = g1_model::flags::window_s)]
+        ponr_window: Option<(f64, f64)>,
     },
 }
 
@@ -171,14 +171,7 @@ fn main() -> Result<()> {
             let mut policy =
                 trainer::policy::Policy::new(policy_export::PolicyConfig::paper(task), seed)?;
             if let Some(w) = ponr_window {
-                let (a, b) = w
-                    .split_once(',')
-                    .and_then(|(a, b)| {
-                        Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?))
-                    })
-                    .with_context(|| format!("--ponr-window `{w}` is not MIN,MAX in seconds"))?;
-                anyhow::ensure!(a <= b, "--ponr-window: MIN {a} exceeds MAX {b}");
-                policy.ponr_window_s = Some((a, b));
+                policy.ponr_window_s = Some(w);
             }
             policy.save(&output)?;
             println!(

@@ -35,19 +35,19 @@ pub struct PipelineArgs {
     pub out: PathBuf,
     /// Fraction of each stage's preset iterations to run (at least 1 each), e.g. 0.1 for a
     /// quick run; 1 is the preset's budget.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     pub budget: f64,
     /// Override the preset's number of worlds.
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub envs: Option<usize>,
     /// Physics threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub threads: Option<usize>,
     /// Seeded evaluation episodes per release time (selection, sweep, ablations).
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = g1_model::flags::positive_usize)]
     pub episodes: usize,
     /// Sweep grid points over the clip.
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = 12, value_parser = g1_model::flags::positive_usize)]
     pub sweep_points: usize,
     /// Skip the ablations (task reward only, two-policy chaining).
     #[arg(long)]

@@ -248,18 +248,14 @@ impl PpoConfig {
             if x.is_finite() && x > 0.0 {
                 Ok(())
             } else {
-                Err(PpoError::Invalid(format!(
-                    "ppo config: {name} = {x} must be > 0"
-                )))
+                Err(PpoError::Invalid(format!("ppo.{name} = {x} must be > 0")))
             }
         };
         let non_negative = |name: &str, x: f64| {
             if x.is_finite() && x >= 0.0 {
                 Ok(())
             } else {
-                Err(PpoError::Invalid(format!(
-                    "ppo config: {name} = {x} must be ≥ 0"
-                )))
+                Err(PpoError::Invalid(format!("ppo.{name} = {x} must be ≥ 0")))
             }
         };
         let unit = |name: &str, x: f64| {
@@ -267,7 +263,7 @@ impl PpoConfig {
                 Ok(())
             } else {
                 Err(PpoError::Invalid(format!(
-                    "ppo config: {name} = {x} must be in [0, 1]"
+                    "ppo.{name} = {x} must be in [0, 1]"
                 )))
             }
         };
@@ -283,7 +279,7 @@ impl PpoConfig {
         unit("lambda", self.lambda)?;
         if self.epochs == 0 || self.minibatches == 0 {
             return Err(PpoError::Invalid(
-                "ppo config: epochs and minibatches must be at least 1".into(),
+                "ppo.epochs and ppo.minibatches must be at least 1".into(),
             ));
         }
         if let LrSchedule::AdaptiveKl {
@@ -297,7 +293,7 @@ impl PpoConfig {
             positive("max_lr", max_lr)?;
             if min_lr > max_lr {
                 return Err(PpoError::Invalid(format!(
-                    "ppo config: min_lr = {min_lr} exceeds max_lr = {max_lr}"
+                    "ppo.schedule: min_lr = {min_lr} exceeds max_lr = {max_lr}"
                 )));
             }
         }

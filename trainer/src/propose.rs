@@ -62,20 +62,20 @@ pub struct Args {
     pub model: Option<String>,
     /// The clip's length in seconds: required for images, overrides `ffprobe` for a video;
     /// motions carry their own.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     pub duration: Option<f64>,
     /// Frames to show the model (4–8): rendered from a motion, extracted from a video, or picked
     /// evenly from a folder of images.
     #[arg(long, default_value_t = 6, value_parser = clap::value_parser!(u8).range(4..=8))]
     pub frames: u8,
     /// Frame rate of inputs that do not carry one (`.pt`, `.csv`), frames/s.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     pub fps: f64,
     /// BVH units in metres per unit (default: detected).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     pub bvh_scale: Option<f64>,
     /// Limit on the whole request (upload, the model's thinking, the reply), s.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = g1_model::flags::positive_u64)]
     pub timeout_s: u64,
 }
 

@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long)]
     pub report: Option<PathBuf>,
     /// Frame rate of inputs that do not carry one (`.pt`, `.csv`), frames/s.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     pub fps: f64,
     /// Placement: `start` (first frame at the scene's start, facing +x) or
     /// `event:FRAME:BODY` (BODY over the task object at FRAME; BODY one of pelvis, torso,
@@ -43,7 +43,7 @@ pub struct Args {
     #[arg(long)]
     pub task_file: Option<PathBuf>,
     /// BVH units in metres per unit (default: detected).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     pub bvh_scale: Option<f64>,
     /// Floor: `drift` (the default, every scene) removes a slow drift of the reconstruction's
     /// floor height (±1 s windows), measured above the scene's surface under each foot, so

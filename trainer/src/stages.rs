@@ -38,13 +38,13 @@ pub struct TrackArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Override the preset's iterations.
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub iterations: Option<usize>,
     /// Override the preset's number of worlds.
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub envs: Option<usize>,
     /// Physics threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub threads: Option<usize>,
     /// Seed (default 0, or the `--config` file's).
     #[arg(long)]
@@ -55,7 +55,7 @@ pub struct TrackArgs {
     pub config: Option<PathBuf>,
     /// Train on the reference's first S seconds only (written as `reference-clip.ref` into the
     /// run folder).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
     pub clip: Option<f64>,
     /// How episodes start (default: reference-state-init).
     #[arg(long, value_enum)]
@@ -92,7 +92,7 @@ pub struct FinetuneArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Override the preset's iterations.
-    #[arg(long)]
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub iterations: Option<usize>,
     /// Where the network runs: `cpu` or `cuda` (physics stays on the CPU threads).
     #[arg(long, value_enum)]
@@ -107,7 +107,7 @@ pub struct EvalArgs {
     /// motor PD), the baselines.
     pub checkpoint: String,
     /// Episodes (from the first frame, small seeded joint noise; deterministic actions).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, value_parser = g1_model::flags::positive_usize)]
     pub episodes: usize,
     /// Reference (default: the one in the run folder's config.json); `crouch` for the
     /// synthetic one.
@@ -126,7 +126,7 @@ pub struct EvalArgs {
     pub candidate: Option<String>,
     /// Release time τ, s (default: the middle of the spec's window; without a spec the
     /// reference is followed to its end). Episodes last τ + completion + the success hold.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = g1_model::flags::non_negative_s)]
     pub tau: Option<f64>,
     /// Task, without a run folder or spec.
     #[arg(long)]
@@ -329,9 +329,15 @@ pub fn track(a: &TrackArgs) -> Result<()> {
     run(&a.out, cfg, init)
 }
 
+/// A run config from a file, parsed and checked field by field (the reference's duration is
+/// checked again when the run starts); errors name the file and the field.
 fn read_config_file(p: &Path) -> Result<TrainConfig> {
     let text = std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not a run config", p.display()))
+    let cfg: TrainConfig = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a run config", p.display()))?;
+    cfg.validate(f64::INFINITY)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+    Ok(cfg)
 }
 
 pub(crate) fn read_config(run: &Path) -> Result<TrainConfig> {
@@ -834,10 +840,10 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchArgs {
     /// Worlds.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = g1_model::flags::positive_usize)]
     pub envs: usize,
     /// Timed iterations per configuration.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = g1_model::flags::positive_usize)]
     pub iterations: usize,
     /// Python interpreter with `torch==2.13.0` and numpy for the PPO-update peer (`cargo xtask
     /// bench` makes one in `.deps/peer-venv`); without it the peer column is skipped and says so.

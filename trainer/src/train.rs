@@ -343,6 +343,63 @@ impl TrainConfig {
             .parse()
             .map_err(|_| TrainError::Invalid(format!("config: unknown task `{}`", self.task)))
     }
+
+    /// Check every value of the configuration against a reference of `duration_s` (pass
+    /// `f64::INFINITY` where the reference is not known yet); the error names the field
+    /// (`n_envs`, `ppo.epochs`, `tracking.rsi_prefix`, `policy.heads`, …). Called when a config
+    /// is read from a file and again when a run starts, so a `--config` with 0 epochs, a clip of
+    /// 0 or a learning rate of 0 never trains.
+    pub fn validate(&self, duration_s: f64) -> std::result::Result<(), String> {
+        let at_least_one = |name: &str, n: usize| {
+            if n >= 1 {
+                Ok(())
+            } else {
+                Err(format!("{name} = {n} must be at least 1"))
+            }
+        };
+        at_least_one("n_envs", self.n_envs)?;
+        at_least_one("threads", self.threads)?;
+        at_least_one("torch_threads", self.torch_threads)?;
+        at_least_one("rollout_steps", self.rollout_steps)?;
+        at_least_one("iterations", self.iterations)?;
+        at_least_one("checkpoint_every", self.checkpoint_every)?;
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return Err(format!(
+                "reward_scale = {} must be a finite number > 0",
+                self.reward_scale
+            ));
+        }
+        self.ppo.validate().map_err(|e| match e {
+            ppo::PpoError::Invalid(m) => m,
+            other => other.to_string(),
+        })?;
+        self.policy.validate().map_err(|e| format!("policy: {e}"))?;
+        self.tracking.validate(duration_s)?;
+        let task = self
+            .task()
+            .map_err(|_| format!("task: unknown task `{}`", self.task))?;
+        if self.policy.task != task.name() {
+            return Err(format!(
+                "policy.task is {}, the run (`task`) is for {task}",
+                self.policy.task
+            ));
+        }
+        if let Some(spec) = &self.spec {
+            if spec.task() != task {
+                return Err(format!(
+                    "spec: {} is for {}, the run (`task`) for {task}",
+                    spec.source_name, spec.task
+                ));
+            }
+            if duration_s.is_finite() {
+                spec.validate_for_clip(duration_s)
+                    .map_err(|e| format!("spec: {e}"))?;
+            }
+        }
+        self.reward_candidate()
+            .map_err(|e| e.to_string().replacen("config: ", "candidate: ", 1))?;
+        Ok(())
+    }
 }
 
 /// Adam with its moments kept by tracc (so they are checkpointed and restored exactly).
@@ -746,27 +803,9 @@ impl Trainer {
         init: Option<Policy>,
         pool: Vec<crate::env::StartState>,
     ) -> Result<Trainer> {
-        if cfg.n_envs == 0 || cfg.rollout_steps == 0 || cfg.ppo.minibatches == 0 {
-            return Err(TrainError::Invalid(
-                "config: n_envs, rollout_steps and ppo.minibatches must be positive".into(),
-            ));
-        }
-        tch::set_num_threads(cfg.torch_threads.max(1) as i32);
-        let task = cfg.task()?;
-        if let Some(spec) = &cfg.spec
-            && spec.task() != task
-        {
-            return Err(TrainError::Invalid(format!(
-                "config: the spec {} is for {}, the run for {task}",
-                spec.source_name, spec.task
-            )));
-        }
-        if cfg.policy.task != task.name() {
-            return Err(TrainError::Invalid(format!(
-                "config: policy.task is {}, the run is for {task}",
-                cfg.policy.task
-            )));
-        }
+        cfg.validate(reference.duration_s())
+            .map_err(|e| TrainError::Invalid(format!("config: {e}")))?;
+        tch::set_num_threads(cfg.torch_threads as i32);
         let mut policy = match init {
             Some(p) => p,
             None => Policy::new(cfg.policy.clone(), cfg.seed as i64)?,
@@ -1420,6 +1459,71 @@ pub fn parameter_bits(policy: &Policy) -> Result<Vec<u32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every preset of every stage, with and without each task's bundled spec, is valid, and
+    /// each bad value is refused naming its field.
+    #[test]
+    fn presets_validate_and_each_bad_field_is_named() {
+        let reference = Path::new("unused.ref");
+        for preset in [Preset::Tiny, Preset::Small, Preset::Paper] {
+            for stage in [Stage::Track, Stage::FinetuneStart] {
+                let cfg = TrainConfig::preset(preset, stage, Task::Flat, reference);
+                cfg.validate(10.0)
+                    .unwrap_or_else(|e| panic!("{preset:?} {stage:?}: {e}"));
+            }
+            for task in Task::ALL.into_iter().filter(|t| *t != Task::Flat) {
+                let spec = task::TaskSpec::bundled(task).expect("bundled spec");
+                for stage in [
+                    Stage::Track,
+                    Stage::SelectReward,
+                    Stage::Unified,
+                    Stage::TaskOnly,
+                    Stage::Completion,
+                ] {
+                    let cfg =
+                        TrainConfig::preset(preset, stage, task, reference).with_spec(spec.clone());
+                    cfg.validate(10.0)
+                        .unwrap_or_else(|e| panic!("{preset:?} {stage:?} {task}: {e}"));
+                }
+            }
+        }
+        let good = TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, reference);
+        type Edit = fn(&mut TrainConfig);
+        let cases: [(&str, Edit); 14] = [
+            ("n_envs", |c| c.n_envs = 0),
+            ("threads", |c| c.threads = 0),
+            ("torch_threads", |c| c.torch_threads = 0),
+            ("rollout_steps", |c| c.rollout_steps = 0),
+            ("iterations", |c| c.iterations = 0),
+            ("checkpoint_every", |c| c.checkpoint_every = 0),
+            ("reward_scale", |c| c.reward_scale = f64::NAN),
+            ("ppo.epochs", |c| c.ppo.epochs = 0),
+            ("ppo.clip", |c| c.ppo.clip = 0.0),
+            ("ppo.learning_rate", |c| c.ppo.learning_rate = 0.0),
+            ("ppo.gamma", |c| c.ppo.gamma = 1.5),
+            ("tracking.rsi_prefix", |c| c.tracking.rsi_prefix = -0.1),
+            ("policy", |c| c.policy.heads = 0),
+            ("task", |c| c.task = "moonwalk".into()),
+        ];
+        for (field, edit) in cases {
+            let mut bad = good.clone();
+            edit(&mut bad);
+            let e = bad.validate(10.0).expect_err(field);
+            assert!(e.contains(field), "{field}: {e}");
+        }
+        // Against the reference: a release window past its end.
+        let spec = task::TaskSpec::bundled(Task::KickTarget).expect("spec");
+        let c = TrainConfig::preset(Preset::Tiny, Stage::Unified, Task::KickTarget, reference)
+            .with_spec(spec);
+        assert!(c.validate(0.5).expect_err("short clip").contains("release"));
+        let mut c2 = c.clone();
+        c2.candidate = Some("no-such-candidate".into());
+        assert!(
+            c2.validate(10.0)
+                .expect_err("candidate")
+                .contains("candidate")
+        );
+    }
 
     fn setup(name: &str) -> (RunDir, TrainConfig) {
         let dir = std::env::temp_dir().join(format!("tracc-train-{}-{name}", std::process::id()));

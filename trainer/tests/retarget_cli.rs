@@ -13,11 +13,13 @@ fn is_png(p: &Path) -> bool {
 }
 
 #[test]
+#[cfg_attr(
+    not(tracc_bvh_fixture),
+    ignore = "the bvh_anim 0.4.0 test clip is not in the cargo registry (set TRACC_BVH_FIXTURE)"
+)]
 fn the_bvh_fixture_becomes_a_placed_reference_with_report_and_pictures_and_its_csv_round_trips() {
-    let Some(bvh) = motion::bvh::fixture_path() else {
-        eprintln!("note: the bvh_anim fixture is not in the cargo registry; skipped");
-        return;
-    };
+    let bvh =
+        motion::bvh::fixture_path().expect("the build found the bvh_anim fixture; it is gone");
     let d = common::tmp("retarget", "bvh");
     let (reference, report) = (d.join("mocap.ref"), d.join("mocap.json"));
     let out = ok(&trainer(&[
@@ -90,13 +92,18 @@ fn the_bvh_fixture_becomes_a_placed_reference_with_report_and_pictures_and_its_c
 }
 
 #[test]
+#[cfg_attr(
+    not(tracc_shared_motion),
+    ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+)]
 fn the_real_gvhmr_clip_is_retargeted_and_placed_on_the_kick_pad() {
     let pt = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/motion/tennis_hmr4d_results.pt");
-    if !pt.is_file() {
-        eprintln!("note: {} is absent; skipped", pt.display());
-        return;
-    }
+    assert!(
+        pt.is_file(),
+        "{} was present at build time and is gone",
+        pt.display()
+    );
     let d = common::tmp("retarget", "pt");
     let (reference, report) = (d.join("tennis.ref"), d.join("tennis.json"));
     let task = d.join("task.json");
@@ -135,13 +142,18 @@ fn the_real_gvhmr_clip_is_retargeted_and_placed_on_the_kick_pad() {
 }
 
 #[test]
+#[cfg_attr(
+    not(tracc_shared_motion),
+    ignore = "../shared/motion/ (the real GVHMR clip) is absent when this was built"
+)]
 fn the_real_gvhmr_clip_keeps_planted_feet_on_the_floor_or_the_box_top_in_box_jump() {
     let pt = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/motion/tennis_hmr4d_results.pt");
-    if !pt.is_file() {
-        eprintln!("note: {} is absent; skipped", pt.display());
-        return;
-    }
+    assert!(
+        pt.is_file(),
+        "{} was present at build time and is gone",
+        pt.display()
+    );
     let d = common::tmp("retarget", "box_jump");
     let (reference, report) = (d.join("bj.ref"), d.join("bj.json"));
     let out = ok(&trainer(&[

@@ -62,7 +62,22 @@ fn track_eval_and_finetune_write_their_run_folders() {
     );
     let report: serde_json::Value = json(&eval_json);
     assert_eq!(report["episodes"], 3);
-    assert!(report["survival_rate"].as_f64().unwrap() <= 1.0);
+    // The rate is a share of the 3 episodes, and the same share as the per-episode outcomes.
+    let rate = report["survival_rate"].as_f64().expect("survival_rate");
+    assert!((0.0..=1.0).contains(&rate), "{rate}");
+    assert!(
+        [0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0]
+            .iter()
+            .any(|r| (rate - r).abs() < 1e-9),
+        "{rate} is not a share of 3 episodes"
+    );
+    // An episode lost ⇔ a termination time is reported.
+    assert_eq!(
+        rate < 1.0,
+        report["first_time_lost_s"].is_number(),
+        "survival {rate} against first loss {}",
+        report["first_time_lost_s"]
+    );
     // Deterministic: the same evaluation twice gives the same numbers.
     let again = d.join("again.json");
     ok(&trainer(&[
@@ -104,6 +119,51 @@ fn track_eval_and_finetune_write_their_run_folders() {
         saved["ppo"]["schedule"]["adaptive_kl"].is_object(),
         "{saved}"
     );
+    // A configuration file with an unusable value is refused before anything runs, naming
+    // the file and the field (0 epochs, a clip of 0, a learning rate of 0, no worlds).
+    for (field, path, value) in [
+        ("ppo.epochs", &["ppo", "epochs"][..], serde_json::json!(0)),
+        ("ppo.clip", &["ppo", "clip"][..], serde_json::json!(0.0)),
+        (
+            "ppo.learning_rate",
+            &["ppo", "learning_rate"][..],
+            serde_json::json!(0.0),
+        ),
+        ("n_envs", &["n_envs"][..], serde_json::json!(0)),
+    ] {
+        let mut bad = cfg.clone();
+        let mut slot = &mut bad;
+        for key in path {
+            slot = &mut slot[*key];
+        }
+        *slot = value;
+        let file = d.join(format!("bad-{field}.json"));
+        std::fs::write(&file, bad.to_string()).unwrap();
+        let refused_run = d.join(format!("refused-{field}"));
+        let o = trainer(&[
+            "track",
+            "--task",
+            "flat",
+            "--reference",
+            "crouch",
+            "--config",
+            s(&file),
+            "--out",
+            s(&refused_run),
+            "--iterations",
+            "1",
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{field}: accepted");
+        assert!(
+            err.contains(&format!("bad-{field}.json")) && err.contains(field),
+            "{field}: {err}"
+        );
+        assert!(
+            !refused_run.join("checkpoints").exists(),
+            "{field}: trained"
+        );
+    }
     let start = d.join("start");
     let out = ok(&trainer(&[
         "finetune-start",
@@ -227,13 +287,27 @@ fn a_killed_run_with_release_times_resumes_to_the_same_parameters() {
     }
     child.kill().unwrap();
     let _ = child.wait();
-    let done_before_kill = killed.join("checkpoints/iter_000024.safetensors").is_file();
+    // The kill must have interrupted the run: a checkpoint was written before it, the last one
+    // was not (else this would compare two uninterrupted runs).
+    assert!(
+        first.is_file(),
+        "no checkpoint within 120 s: nothing to resume from"
+    );
+    assert!(
+        !killed.join("checkpoints/iter_000024.safetensors").is_file(),
+        "the run finished before the kill: the resume path was not exercised"
+    );
+    let rows_at_kill = std::fs::read_to_string(killed.join("metrics.csv"))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0);
+    assert!(
+        rows_at_kill < 24,
+        "{rows_at_kill} iterations were logged before the kill"
+    );
     let out = ok(&trainer(
         &args(&killed).iter().map(String::as_str).collect::<Vec<_>>(),
     ));
-    if !done_before_kill {
-        assert!(out.contains("resuming"), "{out}");
-    }
+    assert!(out.contains("resuming"), "{out}");
     assert_eq!(
         params(&killed.join("checkpoints/iter_000024.safetensors")),
         params(&straight.join("checkpoints/iter_000024.safetensors")),

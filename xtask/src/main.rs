@@ -13,6 +13,10 @@
 //!   (training throughput at 1 and 2 threads and where an iteration's time goes), the policy inference
 //!   benchmark (`cargo bench --bench policy`) and `runtime bench` (tick compute, shared-memory
 //!   round trip, 60 s of 30 Hz loop jitter).
+//! - `fuzz`: setup, then every decoder that takes a file or a message fuzzed for a bounded
+//!   time, with libFuzzer (cargo-fuzz, nightly) or the built-in engine (module `fuzz`).
+
+mod fuzz;
 
 use std::fs;
 use std::io::Read;
@@ -356,6 +360,10 @@ fn main() -> Result<()> {
             setup(&root, false)?;
             test(&root, rest)
         }
+        "fuzz" => {
+            setup(&root, false)?;
+            fuzz::fuzz(&root, rest)
+        }
         "bench" => {
             setup(&root, false)?;
             let python = peer_python(&root)?;
@@ -392,12 +400,14 @@ fn main() -> Result<()> {
         }
         _ => {
             eprintln!(
-                "usage: cargo xtask <setup|demo|test|bench> [args]\n\
+                "usage: cargo xtask <setup|demo|test|bench|fuzz> [args]\n\
                  \n  setup   install libclang (apt); unpack MuJoCo {MUJOCO_VERSION}, ONNX Runtime, libtorch into .deps/\
                  \n          (--cuda: the CUDA 13 build of libtorch and its NVIDIA libraries, about 3 GB)\
                  \n  demo    setup, then run the main job on the embedded default\
                  \n  test    setup, then fmt --check, clippy -D warnings, cargo test, cargo doc\
-                 \n  bench   setup + Python peer, then the simulation and policy benchmarks"
+                 \n  bench   setup + Python peer, then the simulation and policy benchmarks\
+                 \n  fuzz    setup, then fuzz every decoder [--seconds N per decoder, default 60]\
+                 \n          [--engine libfuzzer|builtin] [--target NAME]... (fuzz/, README Fuzzing)"
             );
             if cmd == "help" || cmd == "--help" {
                 Ok(())
@@ -460,19 +470,25 @@ fn test(root: &Path, extra: &[String]) -> Result<()> {
         ],
         &[],
     )?;
-    let (passed, failed, ignored) = cargo_test(root, extra)?;
+    let (passed, failed, ignored, skips) = cargo_test(root, extra)?;
     let cargo_bin = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     run(Command::new(cargo_bin)
         .current_dir(root)
         .env("RUSTDOCFLAGS", "-D warnings")
         .args(["doc", "--workspace", "--no-deps", "--quiet"]))?;
-    // One closing line for the whole suite (cargo's last line is that of its last test binary).
+    // One closing line for the whole suite (cargo's last line is that of its last test binary),
+    // after the reason for each skip.
+    for skip in &skips {
+        println!("skipped: {skip}");
+    }
     println!("tracc: {passed} passed, {failed} failed, {ignored} skipped");
     Ok(())
 }
 
-/// `cargo test --workspace`, echoing its output and adding up its `test result:` lines.
-fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64)> {
+/// `cargo test --workspace`, echoing its output and adding up its `test result:` lines; also
+/// each skipped test with its reason (`test NAME ... ignored, REASON`: tests of data, tools or
+/// hardware absent here are compiled as ignored with the reason, never passed by an early return).
+fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64, Vec<String>)> {
     use std::io::BufRead;
     let cargo_bin = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut child = Command::new(cargo_bin)
@@ -483,10 +499,22 @@ fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64)> {
         .spawn()
         .context("cannot start cargo test")?;
     let (mut passed, mut failed, mut ignored) = (0, 0, 0);
+    let mut skips = Vec::new();
     if let Some(out) = child.stdout.take() {
         for line in std::io::BufReader::new(out).lines() {
             let line = line?;
             println!("{line}");
+            if let Some((name, reason)) = line
+                .strip_prefix("test ")
+                .and_then(|rest| rest.split_once(" ... ignored"))
+            {
+                let reason = reason.trim_start_matches(',').trim();
+                skips.push(if reason.is_empty() {
+                    format!("{name} (no reason given)")
+                } else {
+                    format!("{name}: {reason}")
+                });
+            }
             if let Some(rest) = line.strip_prefix("test result: ") {
                 let count = |word: &str| -> u64 {
                     rest.split(';')
@@ -510,7 +538,7 @@ fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64)> {
         println!("tracc: {passed} passed, {failed} failed, {ignored} skipped");
         bail!("cargo test failed with {status}");
     }
-    Ok((passed, failed, ignored))
+    Ok((passed, failed, ignored, skips))
 }
 
 fn setup(root: &Path, cuda: bool) -> Result<()> {
