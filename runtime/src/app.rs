@@ -270,6 +270,17 @@ impl SimRobot {
         &mut self.hal
     }
 
+    /// The gantry: put the pelvis back where `pinned` has it, at rest; the joints move freely
+    /// (the sim servers hang the robot in it while a test needs it upright).
+    pub fn pin_pelvis(&mut self, pinned: &g1_sim::RobotState) -> g1_sim::Result<()> {
+        let mut s = self.hal.world().state();
+        s.pelvis_in_world_m = pinned.pelvis_in_world_m;
+        s.pelvis_quat_wxyz = pinned.pelvis_quat_wxyz;
+        s.pelvis_lin_vel_in_world_m_s = [0.0; 3];
+        s.pelvis_ang_vel_in_body_rad_s = [0.0; 3];
+        self.hal.world_mut().reset(&s)
+    }
+
     /// The task layer.
     pub fn tracker(&self) -> &TaskTracker {
         self.hal.observer()

@@ -621,15 +621,8 @@ impl Serving<app::SimRobot> for ServerHooks {
         if let Some((until, pinned)) = &self.gantry
             && self.periods_run <= *until
         {
-            let mut s = robot.hal().world().state();
-            s.pelvis_in_world_m = pinned.pelvis_in_world_m;
-            s.pelvis_quat_wxyz = pinned.pelvis_quat_wxyz;
-            s.pelvis_lin_vel_in_world_m_s = [0.0; 3];
-            s.pelvis_ang_vel_in_body_rad_s = [0.0; 3];
             robot
-                .hal_mut()
-                .world_mut()
-                .reset(&s)
+                .pin_pelvis(pinned)
                 .map_err(|_| hal::HalError::Backend)?;
         }
         Ok(())

@@ -434,15 +434,8 @@ pub fn dds_sim_server(
             .write(&cmd)
             .map_err(|e| anyhow!("sim-server: the simulation failed: {e}"))?;
         if opts.gantry_until_s > 0.0 && op_s < opts.gantry_until_s {
-            let mut s = robot.hal().world().state();
-            s.pelvis_in_world_m = pinned.pelvis_in_world_m;
-            s.pelvis_quat_wxyz = pinned.pelvis_quat_wxyz;
-            s.pelvis_lin_vel_in_world_m_s = [0.0; 3];
-            s.pelvis_ang_vel_in_body_rad_s = [0.0; 3];
             robot
-                .hal_mut()
-                .world_mut()
-                .reset(&s)
+                .pin_pelvis(pinned)
                 .map_err(|e| anyhow!("sim-server: gantry: {e}"))?;
         }
         stats.periods = n + 1;

@@ -13,9 +13,10 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use g1_model::task::Task;
-use policy_export::{Checkpoint, PolicyConfig, onnx};
 use runtime::log::{DampingReason, Safety, TickRecord, decode_header_versioned, records};
+
+mod common;
+use common::hold_policy;
 
 const EXE: &str = env!("CARGO_BIN_EXE_runtime");
 static DOMAIN_0: Mutex<()> = Mutex::new(());
@@ -24,18 +25,6 @@ fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("tracc-dds-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&d).expect("dir");
     d
-}
-
-/// A flat-task policy whose action is 0 everywhere: the default pose.
-fn hold_policy(dir: &Path) -> PathBuf {
-    let path = dir.join("hold.onnx");
-    let config = PolicyConfig {
-        layers: 1,
-        head_hidden: vec![64],
-        ..PolicyConfig::paper(Task::Flat)
-    };
-    onnx::export_to_file(&Checkpoint::random(config, 1, 0.0), &path).expect("export");
-    path
 }
 
 fn sim(args: &[&str], stats: &Path) -> Child {
@@ -232,7 +221,11 @@ fn the_runtime_drives_the_dds_g1_for_60_s_and_damps_when_it_dies() {
     // Every command carried the state's mode_machine: the robot ignored none.
     assert_eq!(s["mode_machine"], 6);
     assert_eq!(s["commands_wrong_mode_machine"], 0);
-    assert!(s["commands_applied"].as_u64().unwrap_or(0) > 60 * 30);
+    assert!(
+        s["commands_applied"].as_u64().unwrap_or(0) > 60 * 30,
+        "commands applied: {}",
+        s["commands_applied"]
+    );
     assert!(
         recs.iter()
             .filter_map(|r| r.state.as_ref())

@@ -21,11 +21,13 @@ use std::time::{Duration, Instant};
 use g1_model::task::Task;
 use hal::shm::{Serving, ShmHal, ShmRobot};
 use hal::{Hal, HalError, LowCommand, LowState};
-use policy_export::{Checkpoint, PolicyConfig, onnx};
 use runtime::app::{self, LinkRead, RobotLink, RunOptions, SimRobot, Start};
 use runtime::log::{
     DampingReason, LogEnd, Safety, TaskReport, TickRecord, decode_header, link_fault, records,
 };
+
+mod common;
+use common::hold_policy;
 
 const EXE: &str = env!("CARGO_BIN_EXE_runtime");
 
@@ -34,18 +36,6 @@ fn dir(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("dir");
     d
-}
-
-/// A flat-task policy whose action is 0: the default pose.
-fn hold_policy(dir: &Path) -> PathBuf {
-    let path = dir.join("hold.onnx");
-    let config = PolicyConfig {
-        layers: 1,
-        head_hidden: vec![64],
-        ..PolicyConfig::paper(Task::Flat)
-    };
-    onnx::export_to_file(&Checkpoint::random(config, 1, 0.0), &path).expect("export");
-    path
 }
 
 /// The intact records of a log and how it ends.
