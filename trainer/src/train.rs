@@ -1766,10 +1766,11 @@ mod tests {
 
     #[test]
     fn with_a_zero_learning_rate_the_update_sees_ratio_one() {
-        let (run, mut cfg) = setup("ratio");
-        cfg.ppo.learning_rate = 0.0;
+        let (run, cfg) = setup("ratio");
         let r = load_reference(&cfg).unwrap();
         let mut t = Trainer::new(cfg, r, None).unwrap();
+        // A configured rate of 0 is refused (`validate`); this diagnostic zeroes the running one.
+        t.progress.learning_rate = 0.0;
         let m = t.iterate().unwrap().clone();
         assert!(m.approx_kl.abs() < 1e-6 && m.clip_fraction == 0.0, "{m:?}");
         let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
