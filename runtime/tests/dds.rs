@@ -28,23 +28,7 @@ fn dir(name: &str) -> PathBuf {
 }
 
 fn sim(args: &[&str], stats: &Path) -> Child {
-    Command::new(EXE)
-        .args([
-            "sim-server",
-            "--transport",
-            "dds",
-            "--network-interface",
-            "lo",
-            "--task",
-            "flat",
-            "--stats",
-        ])
-        .arg(stats)
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start the DDS sim")
+    common::dds_sim(args, stats, Stdio::inherit())
 }
 
 fn deploy(policy: &Path, log: &Path, duration_s: &str, extra: &[&str]) -> Command {

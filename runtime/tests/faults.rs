@@ -492,28 +492,11 @@ fn non_finite_commands_are_damped_and_counted_by_the_shm_server() {
 fn non_finite_commands_are_damped_and_counted_by_the_dds_sim() {
     let d = dir("ddsnan");
     let stats = d.join("stats.json");
-    let mut sim = Command::new(EXE)
-        .args([
-            "sim-server",
-            "--transport",
-            "dds",
-            "--network-interface",
-            "lo",
-        ])
-        .args([
-            "--task",
-            "flat",
-            "--duration",
-            "6",
-            "--gantry-until",
-            "100",
-            "--stats",
-        ])
-        .arg(&stats)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("dds sim");
+    let mut sim = common::dds_sim(
+        &["--duration", "6", "--gantry-until", "100"],
+        &stats,
+        Stdio::piped(),
+    );
     let ip = hal::dds::interface_ipv4("lo").expect("lo");
     let mut dds = hal::dds::DdsHal::open(ip, Duration::from_millis(300))
         .expect("dds")

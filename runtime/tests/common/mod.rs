@@ -1,6 +1,7 @@
 //! Helpers shared by the runtime's end-to-end tests.
 
 use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 
 use g1_model::task::Task;
 use policy_export::{Checkpoint, PolicyConfig, onnx};
@@ -15,4 +16,26 @@ pub fn hold_policy(dir: &Path) -> PathBuf {
     };
     onnx::export_to_file(&Checkpoint::random(config, 1, 0.0), &path).expect("export");
     path
+}
+
+/// `runtime sim-server --transport dds` on loopback (flat task), writing its counters to
+/// `stats`, with `args` after; its stderr goes to `stderr`.
+pub fn dds_sim(args: &[&str], stats: &Path, stderr: Stdio) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_runtime"))
+        .args([
+            "sim-server",
+            "--transport",
+            "dds",
+            "--network-interface",
+            "lo",
+            "--task",
+            "flat",
+            "--stats",
+        ])
+        .arg(stats)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .expect("start the DDS sim")
 }
