@@ -232,6 +232,18 @@ impl PolicyMetadata {
         })
     }
 
+    /// The metadata as an ONNX model's `metadata_props` ([`PolicyMetadata::to_props`]).
+    pub fn to_onnx_props(&self) -> Vec<onnx_protobuf::StringStringEntryProto> {
+        self.to_props()
+            .into_iter()
+            .map(|(key, value)| onnx_protobuf::StringStringEntryProto {
+                key,
+                value,
+                ..Default::default()
+            })
+            .collect()
+    }
+
     /// Read the metadata of a policy file's bytes without ONNX Runtime: decode the ONNX
     /// `ModelProto` (protobuf; nesting and lengths are bounded by rust-protobuf and the input)
     /// and parse its `metadata_props` ([`PolicyMetadata::from_props`]; of a key given twice the
@@ -414,7 +426,7 @@ mod tests {
 
     #[test]
     fn onnx_metadata_reads_without_onnx_runtime() {
-        use onnx_protobuf::{Message, ModelProto, StringStringEntryProto};
+        use onnx_protobuf::{Message, ModelProto};
         assert!(matches!(
             PolicyMetadata::from_onnx_bytes(b"\xff\xff"),
             Err(MetaError::NotOnnx(_))
@@ -426,15 +438,7 @@ mod tests {
         ));
         let m = PolicyMetadata::for_task(Task::BoxJump, Some((2.0, 2.6)), None);
         let model = ModelProto {
-            metadata_props: m
-                .to_props()
-                .into_iter()
-                .map(|(key, value)| StringStringEntryProto {
-                    key,
-                    value,
-                    ..Default::default()
-                })
-                .collect(),
+            metadata_props: m.to_onnx_props(),
             ..Default::default()
         };
         let bytes = model.write_to_bytes().expect("encodes");

@@ -399,16 +399,7 @@ pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
     g.g.output
         .push(value_info(OUTPUT_NAME, &[1, c.action_dim as i64]));
 
-    let props = meta
-        .to_props()
-        .into_iter()
-        .map(|(key, value)| StringStringEntryProto {
-            key,
-            value,
-            ..Default::default()
-        })
-        .collect();
-    Ok(model(g.g, "tracc policy-export", props))
+    Ok(model(g.g, "tracc policy-export", meta.to_onnx_props()))
 }
 
 /// Serialise a model.
