@@ -5,7 +5,11 @@
 // - `tracc_shared_g1`: `../shared/g1/` (beside the repository root) holds the G1 fact tables;
 // - `tracc_shared_motion`: `../shared/motion/` holds the real GVHMR clip (`.pt` and `.npz`);
 // - `tracc_bvh_fixture`: the `bvh_anim` 0.4.0 test clip is in the cargo registry (or
-//   `TRACC_BVH_FIXTURE` names a file), as `motion::bvh::fixture_path` finds it.
+//   `TRACC_BVH_FIXTURE` names a file), as `motion::bvh::fixture_path` finds it;
+// - `tracc_headless_gl`: a headless OpenGL for MuJoCo's offscreen renderer is installed —
+//   EGL with Mesa (Debian's `libegl1 libegl-mesa0 libgl1-mesa-dri`) or OSMesa (`libosmesa6`),
+//   which `cargo xtask setup` installs — in a library folder the dynamic loader searches;
+// - `tracc_ffmpeg`: `ffmpeg` and `ffprobe` run from `PATH` (videos in, MP4s out).
 // A data set that appears after a build: `touch` the crate's build script (a rerun-if-changed
 // on a missing path would rerun this, and rebuild the crate, on every build).
 pub fn main() {
@@ -14,6 +18,8 @@ pub fn main() {
         "tracc_shared_g1",
         "tracc_shared_motion",
         "tracc_bvh_fixture",
+        "tracc_headless_gl",
+        "tracc_ffmpeg",
     ] {
         println!("cargo::rustc-check-cfg=cfg({cfg})");
     }
@@ -62,5 +68,32 @@ pub fn main() {
     if let Some(bvh) = bvh.filter(|p| Path::new(p).is_file()) {
         println!("cargo:rerun-if-changed={}", bvh.display());
         println!("cargo:rustc-cfg=tracc_bvh_fixture");
+    }
+    let lib_dirs = [
+        "/usr/lib/x86_64-linux-gnu",
+        "/usr/lib/aarch64-linux-gnu",
+        "/usr/lib64",
+        "/usr/lib",
+    ];
+    let found = |libs: &[&str]| {
+        lib_dirs.iter().any(|d| {
+            let here: Vec<PathBuf> = libs.iter().map(|l| Path::new(d).join(l)).collect();
+            all_present(&here)
+        })
+    };
+    if found(&["libEGL.so.1", "libEGL_mesa.so.0", "dri/swrast_dri.so"])
+        || found(&["libOSMesa.so.8"])
+    {
+        println!("cargo:rustc-cfg=tracc_headless_gl");
+    }
+    println!("cargo:rerun-if-env-changed=PATH");
+    let runs = |program: &str| {
+        std::process::Command::new(program)
+            .arg("-version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if runs("ffmpeg") && runs("ffprobe") {
+        println!("cargo:rustc-cfg=tracc_ffmpeg");
     }
 }

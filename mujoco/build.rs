@@ -2,6 +2,9 @@
 //! with bindgen, compiles the error-recovery shim, and exports the library directory to
 //! dependents as `DEP_MUJOCO_LIB_DIR` so their binaries can carry an rpath.
 
+#[path = "../build/test_data.rs"]
+mod test_data;
+
 use std::env;
 use std::path::{Path, PathBuf};
 
@@ -15,9 +18,14 @@ fn fail(msg: &str) -> ! {
 }
 
 fn main() {
+    // Whether a headless OpenGL is installed (`tracc_headless_gl`): the renderer's test is
+    // compiled as ignored, with the reason, without one.
+    test_data::main();
     println!("cargo:rerun-if-env-changed=MUJOCO_DIR");
     println!("cargo:rerun-if-changed=csrc/shim.c");
     println!("cargo:rerun-if-changed=csrc/shim.h");
+    println!("cargo:rerun-if-changed=csrc/gl.c");
+    println!("cargo:rerun-if-changed=csrc/gl.h");
     let manifest = PathBuf::from(env::var("CARGO_MANIFEST_DIR").unwrap_or_default());
     let root = match env::var("MUJOCO_DIR") {
         Ok(dir) => PathBuf::from(dir),
@@ -44,6 +52,8 @@ fn main() {
     let lib_dir = lib.canonicalize().unwrap_or(lib);
     println!("cargo:rustc-link-search=native={}", lib_dir.display());
     println!("cargo:rustc-link-lib=dylib=mujoco");
+    // gl.c opens EGL / OSMesa with dlopen.
+    println!("cargo:rustc-link-lib=dylib=dl");
     // Our own tests and examples; dependents read DEP_MUJOCO_LIB_DIR.
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib_dir.display());
     println!("cargo:lib_dir={}", lib_dir.display());
@@ -51,6 +61,7 @@ fn main() {
 
     cc::Build::new()
         .file("csrc/shim.c")
+        .file("csrc/gl.c")
         .include(&include)
         .include("csrc")
         .flag_if_supported("-std=c11")
@@ -61,8 +72,9 @@ fn main() {
     let bindings = bindgen::Builder::default()
         .header(header.to_string_lossy())
         .header("csrc/shim.h")
+        .header("csrc/gl.h")
         .clang_arg(format!("-I{}", include.display()))
-        .allowlist_function("mj_.*|mju_.*|tracc_.*")
+        .allowlist_function("mj_.*|mju_.*|mjv_.*|mjr_.*|tracc_.*")
         .allowlist_type("mj.*")
         .allowlist_var("mj.*")
         .blocklist_function("mju_error.*|mju_warning.*|mju_info.*|mju_message")

@@ -1,8 +1,10 @@
-//! The trainer's build script: the shared rpath embedding (`build/rpath.rs`), and whether
-//! ffmpeg and ffprobe are on PATH. `propose-task` reads videos through them; its video test is
-//! compiled as ignored, with the reason, where they are absent, so the suite counts it as
-//! skipped instead of passing it silently. (Installing ffmpeg later: `touch trainer/build.rs`.)
-//! Likewise `tracc_cuda`: the CUDA libtorch is installed (`cargo xtask setup --cuda`) and the
+//! The trainer's build script: the shared rpath embedding (`build/rpath.rs`), and which test
+//! data and system parts are present (`build/test_data.rs`), among them whether ffmpeg and
+//! ffprobe are on PATH (`tracc_ffmpeg`): `propose-task` reads videos through them; its video
+//! test is compiled as ignored, with the reason, where they are absent, so the suite counts it
+//! as skipped instead of passing it silently (installing ffmpeg later: `touch
+//! trainer/build.rs`), and whether a headless OpenGL is installed (`tracc_headless_gl`, the
+//! render tests). Likewise `tracc_cuda`: the CUDA libtorch is installed (`cargo xtask setup --cuda`) and the
 //! machine has an NVIDIA device node; without both, the CUDA training tests are compiled as
 //! ignored with the reason.
 
@@ -15,17 +17,6 @@ fn main() {
     rpath::main();
     // Which test data is present: tests of absent data are compiled as ignored, with the reason.
     test_data::main();
-    println!("cargo::rustc-check-cfg=cfg(tracc_ffmpeg)");
-    println!("cargo:rerun-if-env-changed=PATH");
-    let runs = |program: &str| {
-        std::process::Command::new(program)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if runs("ffmpeg") && runs("ffprobe") {
-        println!("cargo:rustc-cfg=tracc_ffmpeg");
-    }
     println!("cargo::rustc-check-cfg=cfg(tracc_cuda)");
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     let cuda_lib = std::env::var("LIBTORCH")

@@ -97,6 +97,22 @@ pub fn minutes(s: &str) -> Result<f64, String> {
     )
 }
 
+/// A frame side in pixels: even (H.264's 4:2:0 needs it) and within 16..=4096.
+pub fn even_pixels(s: &str) -> Result<u32, String> {
+    let v = int(
+        s,
+        16,
+        4096,
+        "a frame side in pixels, even, within 16..=4096",
+    )?;
+    if v % 2 == 1 {
+        return Err(format!(
+            "{v} is odd: a frame side in pixels, even, within 16..=4096"
+        ));
+    }
+    Ok(v as u32)
+}
+
 /// A count ≥ 1 (iterations, episodes, worlds, threads, repeats), at most 2^32.
 pub fn positive_usize(s: &str) -> Result<usize, String> {
     int(s, 1, 1 << 32, "a count").map(|x| x as usize)
@@ -165,6 +181,11 @@ mod tests {
             assert!(positive_u64(bad).is_err(), "{bad}");
         }
         assert_eq!(positive_usize("3"), Ok(3));
+        assert_eq!(even_pixels("640"), Ok(640));
+        assert_eq!(even_pixels("16"), Ok(16));
+        for bad in ["641", "14", "4098", "-2", "nan", "64.0", ""] {
+            assert!(even_pixels(bad).is_err(), "{bad}");
+        }
         assert_eq!(positive_u64("300"), Ok(300));
         assert_eq!(window_s("0.5, 1.5"), Ok((0.5, 1.5)));
         for bad in ["1.5,0.5", "nan,1", "0,inf", "1", "-1,2", ""] {

@@ -1,4 +1,5 @@
 #include "shim.h"
+#include "gl.h"
 
 #include <setjmp.h>
 #include <stdatomic.h>
@@ -110,3 +111,27 @@ int tracc_load_xml(const char* filename, const mjVFS* vfs, char* error, int erro
 }
 
 int tracc_raise_error_for_test(const char* msg) { TRACC_GUARD(mju_error("%s", msg)); }
+
+// Rendering (a GL context must be current on this thread: gl.h).
+int tracc_make_render_context(const mjModel* m, mjrContext* con, int fontscale) {
+  TRACC_GUARD(mjr_makeContext(m, con, fontscale); mjr_setBuffer(mjFB_OFFSCREEN, con));
+}
+
+int tracc_update_scene(const mjModel* m, mjData* d, const mjvOption* opt, mjvCamera* cam,
+                       int catmask, mjvScene* scn) {
+  TRACC_GUARD(mjv_updateScene(m, d, opt, NULL, cam, catmask, scn));
+}
+
+int tracc_add_geoms(const mjModel* m, mjData* d, const mjvOption* opt, int catmask,
+                    mjvScene* scn) {
+  TRACC_GUARD(mjv_addGeoms(m, d, opt, NULL, catmask, scn));
+}
+
+int tracc_kinematics(const mjModel* m, mjData* d) { TRACC_GUARD(mj_kinematics(m, d)); }
+
+int tracc_render_scene(mjrRect viewport, mjvScene* scn, const mjrContext* con,
+                       const char* text, unsigned char* rgb) {
+  TRACC_GUARD(mjr_render(viewport, scn, con);
+              if (text) mjr_overlay(mjFONT_NORMAL, mjGRID_TOPLEFT, viewport, text, NULL, con);
+              mjr_readPixels(rgb, NULL, viewport, con));
+}

@@ -42,6 +42,8 @@ pub mod sys {
     include!(concat!(env!("OUT_DIR"), "/bindings.rs"));
 }
 
+pub mod render;
+
 /// The MuJoCo version these bindings were generated for (`mj_version()` value).
 pub const MUJOCO_VERSION: i32 = 4_000_001;
 
@@ -108,6 +110,9 @@ pub enum Error {
     /// A string or path held an interior NUL byte.
     #[error("{0} contains a NUL byte")]
     Nul(String),
+    /// No headless OpenGL context, or MuJoCo's renderer could not use it.
+    #[error("offscreen rendering: {0}")]
+    Gl(String),
 }
 
 /// Result alias.

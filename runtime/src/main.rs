@@ -23,6 +23,7 @@
 //! flag is range-checked before anything runs; the message names the flag and its range.
 
 mod bench;
+mod show;
 mod soak;
 
 use std::path::{Path, PathBuf};
@@ -245,6 +246,49 @@ enum Cmd {
         /// The reference motion the log was recorded with, if any.
         #[arg(long)]
         reference: Option<PathBuf>,
+        /// Also write the run as an interactive 3-D player (one self-contained HTML file).
+        #[arg(long, value_name = "FILE")]
+        html: Option<PathBuf>,
+        /// Task spec the run used (its scene is drawn in the player; default: the log's task's
+        /// default scene).
+        #[arg(long)]
+        spec: Option<String>,
+    },
+    /// Draw a log with MuJoCo's renderer offscreen (headless EGL/OSMesa): a video (MP4, or an
+    /// animated PNG without ffmpeg), a still at τ, optionally every frame and the player.
+    Render {
+        /// The log.
+        log: PathBuf,
+        /// The reference motion the log followed (drawn as a translucent ghost).
+        #[arg(long)]
+        reference: Option<PathBuf>,
+        /// Task spec the run used (its scene; default: the log's task's default scene).
+        #[arg(long)]
+        spec: Option<String>,
+        /// Output folder: `video.mp4` (or `video.png`), `frame.png`, `frames/`.
+        #[arg(long, default_value = "out/render")]
+        out: PathBuf,
+        /// Frame width, pixels (even).
+        #[arg(long, default_value_t = 640, value_parser = check::even_pixels)]
+        width: u32,
+        /// Frame height, pixels (even).
+        #[arg(long, default_value_t = 480, value_parser = check::even_pixels)]
+        height: u32,
+        /// Also write every frame as `frames/NNNNN.png`.
+        #[arg(long)]
+        frames: bool,
+        /// Draw every N-th tick only.
+        #[arg(long, default_value_t = 1, value_parser = check::positive_usize)]
+        every: usize,
+        /// Do not draw the reference ghost.
+        #[arg(long)]
+        no_ghost: bool,
+        /// Write an animated PNG even where ffmpeg is installed.
+        #[arg(long)]
+        apng: bool,
+        /// Also write the interactive 3-D player here.
+        #[arg(long, value_name = "FILE")]
+        html: Option<PathBuf>,
     },
     /// A run's verdict from its log alone: Table IV success, survival, when the hold was met.
     Eval {
@@ -275,6 +319,8 @@ fn main() -> Result<()> {
             log,
             policy,
             reference,
+            html,
+            spec,
         }) => {
             let r = app::replay_report(&log, &policy, reference.as_deref())?;
             println!(
@@ -283,6 +329,11 @@ fn main() -> Result<()> {
                 log.display()
             );
             println!("  log: {}", r.end);
+            if let Some(html) = &html {
+                let scene = spec_of(spec.as_deref())?.map(|s| s.scene());
+                let rollout = show::rollout_of_log(&log, reference.as_deref(), scene)?;
+                show::write_player(html, &rollout)?;
+            }
             match r.end {
                 runtime::log::LogEnd::Complete { .. } | runtime::log::LogEnd::Unchecked { .. } => {
                     Ok(())
@@ -293,6 +344,35 @@ fn main() -> Result<()> {
                     r.verified
                 ),
             }
+        }
+        Some(Cmd::Render {
+            log,
+            reference,
+            spec,
+            out,
+            width,
+            height,
+            frames,
+            every,
+            no_ghost,
+            apng,
+            html,
+        }) => {
+            let scene = spec_of(spec.as_deref())?.map(|s| s.scene());
+            let rollout = show::rollout_of_log(&log, reference.as_deref(), scene)?;
+            show::render_log(
+                &rollout,
+                &show::RenderOptions {
+                    out,
+                    width,
+                    height,
+                    frames,
+                    every,
+                    ghost: !no_ghost,
+                    format: apng.then_some(render::video::VideoFormat::Apng),
+                    html,
+                },
+            )
         }
         Some(Cmd::SimServer {
             task,

@@ -2,8 +2,11 @@
 //! (no trained policy exists yet): identical runs give byte-identical logs, replay verifies
 //! them, and a swapped policy or a truncated log is refused with a clear message.
 
+mod common;
+use common::runtime;
+
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use g1_model::task::Task;
 use policy_export::{Checkpoint, PolicyConfig, onnx};
@@ -15,15 +18,6 @@ fn export(seed: u64, path: &Path) {
         ..PolicyConfig::paper(Task::BoxJump)
     };
     onnx::export_to_file(&Checkpoint::random(config, seed, 0.05), path).expect("export");
-}
-
-fn runtime(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_runtime"))
-        .env_remove("LD_LIBRARY_PATH")
-        .env("RUST_BACKTRACE", "0")
-        .args(args)
-        .output()
-        .expect("run runtime")
 }
 
 /// `runtime replay LOG --policy P [--reference R]`.

@@ -91,6 +91,10 @@ pub struct SweepArgs {
     /// Measure only: do not write τ* into the checkpoint.
     #[arg(long)]
     pub no_write: bool,
+    /// Also write an interactive 3-D player here, with episode 0 released at the window's
+    /// ends and at τ* as its takes.
+    #[arg(long, value_name = "FILE")]
+    pub html: Option<PathBuf>,
 }
 
 /// Arguments of `trainer chain`.
@@ -579,6 +583,23 @@ pub fn sweep(a: &SweepArgs) -> Result<Sweep> {
     };
     print_sweep(&s);
     write_sweep(&s, &a.out)?;
+    if let Some(html) = &a.html {
+        let takes = crate::show::takes_at(
+            &eval_policy,
+            &cfg,
+            &crate::show::sweep_taus(&s),
+            &a.checkpoint.display().to_string(),
+        )?;
+        crate::show::write_player(
+            html,
+            &takes,
+            &format!(
+                "tracc: release-time sweep of {} (τ* = {:.2} s)",
+                a.checkpoint.display(),
+                s.tau_star_s
+            ),
+        )?;
+    }
     if !a.no_write {
         policy.tau_star_s = Some(tau_star_s);
         policy.save(&a.checkpoint)?;
@@ -985,11 +1006,12 @@ pub fn chain(a: &ChainArgs) -> Result<ChainReport> {
         EvalPolicy::Net(Box::new(tracker)),
         EvalPolicy::Net(Box::new(completion)),
     );
-    let (chained_r, chained_q) = stages::evaluate_with(
+    let (chained_r, chained_q, _) = stages::evaluate_with(
         &EvalRun {
             policy: &tracker_p,
             after: Some((&completion_p, tau_s)),
             record_q: true,
+            record_rollout: false,
         },
         &chain_cfg,
         a.episodes,
@@ -998,11 +1020,12 @@ pub fn chain(a: &ChainArgs) -> Result<ChainReport> {
     )?;
     let u_cfg = unified_cfg.unwrap_or_else(|| chain_cfg.clone());
     let unified_p = EvalPolicy::Net(Box::new(unified_ck));
-    let (unified_r, unified_q) = stages::evaluate_with(
+    let (unified_r, unified_q, _) = stages::evaluate_with(
         &EvalRun {
             policy: &unified_p,
             after: None,
             record_q: true,
+            record_rollout: false,
         },
         &u_cfg,
         a.episodes,

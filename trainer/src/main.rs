@@ -10,6 +10,8 @@
 //! - `trainer bench-retarget`: retargeting speed on one core, beside `mink` (Python).
 //! - `trainer track`, `trainer finetune-start`, `trainer eval`: the tracker's training stages
 //!   and its evaluation; `trainer bench-train`: training throughput.
+//! - `trainer render SOURCE --out DIR`: a video, a still and frames of a checkpoint's
+//!   evaluation or a reference, drawn by MuJoCo's renderer offscreen (headless EGL/OSMesa).
 //! - `trainer select-reward`, `unified`, `sweep`, `task-only`, `chain`: reward selection, the
 //!   unified τ-conditioned policy, the release-time sweep (τ*), and the two ablations;
 //!   `trainer pipeline INPUT --spec SPEC --preset P --out DIR` runs the whole method.
@@ -18,13 +20,16 @@
 
 mod bench;
 mod bench_physics;
+mod bench_render;
 mod bench_retarget;
 mod bench_update;
 mod complete;
 mod dry_run;
 mod pipeline;
 mod propose;
+mod report;
 mod retarget;
+mod show;
 mod stages;
 
 use std::path::PathBuf;
@@ -82,12 +87,18 @@ enum Cmd {
     Retarget(retarget::Args),
     /// Benchmark retargeting speed on one core, with `mink` (GMR's IK) as the Python peer.
     BenchRetarget(bench_retarget::Args),
+    /// Benchmark offscreen drawing (frames/s per size and quality) and the video encoders,
+    /// with Python's `mujoco.Renderer` as the peer.
+    BenchRender(bench_render::Args),
     /// Train the prefix tracker (PPO, reference-state init) on a reference motion.
     Track(stages::TrackArgs),
     /// Continue a tracker with resets at the first reference frame only.
     FinetuneStart(stages::FinetuneArgs),
     /// Roll a checkpoint out deterministically from the first frame and report tracking.
     Eval(stages::EvalArgs),
+    /// Draw a checkpoint's evaluation (episode 0) or a reference played back with MuJoCo's
+    /// renderer offscreen: a video (MP4, or an animated PNG without ffmpeg), a still, frames.
+    Render(show::RenderArgs),
     /// Benchmark training throughput (1 and 2 threads) and where an iteration's time goes.
     BenchTrain(stages::BenchArgs),
     /// Train each of the spec's reward candidates from the fine-tuned tracker with the same
@@ -108,6 +119,10 @@ enum Cmd {
     /// Ask a vision-language model (OpenAI-compatible chat completions) for the task spec of a
     /// failed attempt: outcome, 3 reward candidates, the PoNR window; validated, then written.
     ProposeTask(propose::Args),
+    /// Write `DIR/report.html`: one self-contained page with everything about a pipeline
+    /// folder (or a single run folder): reference, retarget quality, training curves, reward
+    /// candidates, the release-time sweep and τ*, the ablations, the rendered clip.
+    Report(report::Args),
     /// Write a freshly initialised policy checkpoint (the method's network) for a task.
     Init {
         /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
@@ -151,9 +166,11 @@ fn main() -> Result<()> {
         Cmd::BenchSim(args) => bench::run(&args),
         Cmd::Retarget(args) => retarget::run(&args).map(|_| ()),
         Cmd::BenchRetarget(args) => bench_retarget::run(&args),
+        Cmd::BenchRender(args) => bench_render::run(&args),
         Cmd::Track(args) => stages::track(&args),
         Cmd::FinetuneStart(args) => stages::finetune(&args),
         Cmd::Eval(args) => stages::eval(&args),
+        Cmd::Render(args) => show::run(&args),
         Cmd::BenchTrain(args) => stages::bench(&args),
         Cmd::SelectReward(args) => complete::select_reward(&args).map(|_| ()),
         Cmd::Unified(args) => complete::unified(&args, trainer::train::Stage::Unified),
@@ -162,6 +179,7 @@ fn main() -> Result<()> {
         Cmd::Chain(args) => complete::chain(&args).map(|_| ()),
         Cmd::Pipeline(args) => pipeline::run(&args).map(|_| ()),
         Cmd::ProposeTask(args) => propose::run(&args).map(|_| ()),
+        Cmd::Report(args) => report::run(&args).map(|_| ()),
         Cmd::Init {
             task,
             output,
@@ -218,6 +236,9 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
         sweep_points: 12,
         no_ablations: true,
         dry_run: false,
+        no_render: false,
+        video_width: 640,
+        video_height: 480,
         domain_randomization: None,
     })
     .map(|_| ())

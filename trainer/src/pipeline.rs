@@ -55,6 +55,16 @@ pub struct PipelineArgs {
     /// Check every stage's configuration and project its cost on this machine; train nothing.
     #[arg(long)]
     pub dry_run: bool,
+    /// Skip the rendered clip (`video.mp4` or `video.png`, `frame.png`) and the player
+    /// (`player.html`) of the unified policy.
+    #[arg(long)]
+    pub no_render: bool,
+    /// Width of the rendered clip, pixels (even).
+    #[arg(long, default_value_t = 640, value_parser = g1_model::flags::even_pixels)]
+    pub video_width: u32,
+    /// Height of the rendered clip, pixels (even).
+    #[arg(long, default_value_t = 480, value_parser = g1_model::flags::even_pixels)]
+    pub video_height: u32,
     /// Domain randomisation of every training stage: `off` (the default, and the method's)
     /// or `robot` (see `trainer track --domain-randomization`).
     #[arg(long, value_enum)]
@@ -325,6 +335,7 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
             episodes: a.episodes,
             out: sweep_dir.clone(),
             no_write: false,
+            html: None,
         })?
     };
     stages_done.push(StageSummary {
@@ -355,6 +366,27 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
         last: None,
         skipped: false,
     });
+
+    // Seeing it: the player with the unified policy's episode 0 released at the window's ends
+    // and at τ* as takes, and the take at τ* drawn into a video and a still. Drawing needs a
+    // headless GL context: where there is none, the pipeline says why and goes on (the player
+    // needs none, and the policy is made).
+    if !a.no_render {
+        let t0 = Instant::now();
+        let size = (a.video_width, a.video_height);
+        match render_unified(&unified_ck, &unified_dir, &sweep, &a.out, size) {
+            Ok(line) => println!("tracc pipeline: {line}"),
+            Err(e) => println!("tracc pipeline: not drawn: {e:#}"),
+        }
+        stages_done.push(StageSummary {
+            stage: "render".into(),
+            path: a.out.join("player.html"),
+            iterations: 0,
+            wall_s: t0.elapsed().as_secs_f64(),
+            last: None,
+            skipped: false,
+        });
+    }
 
     // Ablations.
     let mut ablation = Vec::new();
@@ -443,7 +475,58 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
         wall_s: wall.elapsed().as_secs_f64(),
     };
     write_summary(&summary, &a.out)?;
+    crate::report::write(&a.out)?;
     Ok(summary)
+}
+
+/// The pipeline's clip and player of the unified policy (see [`run`]); returns what it wrote.
+fn render_unified(
+    checkpoint: &Path,
+    run_dir: &Path,
+    sweep: &complete::Sweep,
+    out: &Path,
+    (width, height): (u32, u32),
+) -> Result<String> {
+    let cfg: TrainConfig = stages::read_config(run_dir)?;
+    let policy = EvalPolicy::Net(Box::new(Policy::load(checkpoint)?));
+    let label = "unified policy";
+    let taus = crate::show::sweep_taus(sweep);
+    let takes = crate::show::takes_at(&policy, &cfg, &taus, label)?;
+    let at_star = taus
+        .iter()
+        .position(|t| (t - sweep.tau_star_s).abs() < 1e-9)
+        .and_then(|k| takes.get(k))
+        .context("no take at τ*")?;
+    crate::show::write_player(
+        &out.join("player.html"),
+        &takes,
+        &format!(
+            "tracc: the unified {} policy (τ* = {:.2} s)",
+            cfg.task, sweep.tau_star_s
+        ),
+    )?;
+    let clip = crate::show::write_clip(
+        at_star,
+        out,
+        render::video::best_format(),
+        render::frames::FrameOptions {
+            width,
+            height,
+            ..render::frames::FrameOptions::default()
+        },
+        None,
+    )
+    .context("the clip of the take at τ* (the player is written)")?;
+    Ok(format!(
+        "drew {} frames at τ* = {:.2} s into {} ({:.1} frames/s, {}), still {}, player {}",
+        clip.video.frames,
+        sweep.tau_star_s,
+        clip.video.path.display(),
+        clip.frames_per_s(),
+        clip.stats.backend,
+        clip.still.display(),
+        out.join("player.html").display()
+    ))
 }
 
 /// The dry run of every stage: the tracker's configuration measured and projected, every

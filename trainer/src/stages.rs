@@ -144,6 +144,9 @@ pub struct EvalArgs {
     /// Where the network runs: `cpu` or `cuda` (physics stays on the CPU threads).
     #[arg(long, value_enum)]
     pub device: Option<train::ComputeDevice>,
+    /// Also write episode 0 as a self-contained interactive 3-D player (HTML) here.
+    #[arg(long, value_name = "FILE")]
+    pub html: Option<PathBuf>,
 }
 
 pub(crate) fn resolve_reference(spec: &str, out: &Path) -> Result<PathBuf> {
@@ -485,6 +488,7 @@ pub fn evaluate(
             policy,
             after: None,
             record_q: false,
+            record_rollout: false,
         },
         cfg,
         episodes,
@@ -503,20 +507,28 @@ pub struct EvalRun<'a> {
     pub after: Option<(&'a EvalPolicy, f64)>,
     /// Record joint positions per control step (for jerk).
     pub record_q: bool,
+    /// Record the first episode as a [`render::Rollout`] (the world's `qpos` per control step,
+    /// the reference ghost, the reward terms) for a video or the player.
+    pub record_rollout: bool,
 }
+
+/// What [`evaluate_with`] returns: the report, each episode's joint trajectory when recorded,
+/// and the first episode as a rollout when recorded.
+pub type EvalOutput = (EvalReport, Vec<QTrace>, Option<render::Rollout>);
 
 /// Joint positions per control step of one episode (after each step, while it ran), rad.
 pub type QTrace = Vec<[f64; g1_model::NUM_JOINTS]>;
 
 /// As [`evaluate`], for an [`EvalRun`]; also returns each episode's joint trajectory when
-/// recorded (in episode order).
+/// recorded (in episode order), and episode 0 (world 0 of the first round, which starts where
+/// the runtime's simulated run does) as a rollout when recorded.
 pub fn evaluate_with(
     run: &EvalRun<'_>,
     cfg: &TrainConfig,
     episodes: usize,
     label: &str,
     tau_s: Option<f64>,
-) -> Result<(EvalReport, Vec<QTrace>)> {
+) -> Result<EvalOutput> {
     let policy = run.policy;
     let reference = train::load_reference(cfg)?;
     let duration = reference.duration_s();
@@ -539,8 +551,9 @@ pub fn evaluate_with(
     let horizon = tau_s.map_or(duration, |t| t + after);
     let candidate = cfg.reward_candidate()?;
     let n = episodes.clamp(1, 256);
+    let env_scene = cfg.scene()?;
     let mut env = TrackingEnv::with_scene(
-        &cfg.scene()?,
+        &env_scene,
         reference,
         tracking,
         candidate.clone(),
@@ -563,6 +576,24 @@ pub fn evaluate_with(
     let mut rounds = 0;
     let mut results: Vec<trainer::env::Episode> = Vec::new();
     let mut q_traces: Vec<QTrace> = Vec::new();
+    let term_names: Vec<String> = TERMS
+        .iter()
+        .map(|t| format!("tracking {t}"))
+        .chain(env.task_term_names().iter().map(|t| format!("task {t}")))
+        .chain(std::iter::once("task reward".to_string()))
+        .collect();
+    let mut rollout = run.record_rollout.then(|| render::Rollout {
+        title: match tau_s {
+            Some(t) => format!("{label}, released at τ = {t:.2} s, episode 0"),
+            None => format!("{label}, never released, episode 0"),
+        },
+        source: label.to_string(),
+        scene: env_scene,
+        dt_s: g1_model::CONTROL_DT_S,
+        tau_s,
+        term_names,
+        frames: Vec::new(),
+    });
     while done < episodes && rounds < episodes.div_ceil(n) + 1 {
         rounds += 1;
         finished.iter_mut().for_each(|f| *f = None);
@@ -577,6 +608,13 @@ pub fn evaluate_with(
             };
             let a = acting.act(&obs, n, d)?;
             let out = env.step(&a)?;
+            if rounds == 1
+                && finished[0].is_none()
+                && !(out.terminated[0] || out.truncated[0])
+                && let (Some(r), Some(world)) = (rollout.as_mut(), env.world(0))
+            {
+                record_frame(r, &env, world.data().qpos(), &out, k_terms);
+            }
             if run.record_q {
                 for (i, trace) in traces.iter_mut().enumerate() {
                     if finished[i].is_none()
@@ -682,7 +720,41 @@ pub fn evaluate_with(
         reference_duration_s: duration,
         physics: tracking.physics.settings(),
     };
-    Ok((report, q_traces))
+    Ok((report, q_traces, rollout))
+}
+
+/// One control step of world 0 into `rollout`: its `qpos`, the reference at the episode's time
+/// (the ghost; none past the reference's end) and the step's reward terms.
+fn record_frame(
+    rollout: &mut render::Rollout,
+    env: &TrackingEnv,
+    qpos: &[f64],
+    out: &trainer::env::StepOut,
+    k_terms: usize,
+) {
+    let Some(t_s) = env.episode_time_s(0) else {
+        return;
+    };
+    let reference = env.reference();
+    let reference_qpos = (t_s <= reference.duration_s() + 1e-9).then(|| {
+        let r = reference.sample(t_s);
+        render::rollout::robot_qpos(r.pelvis_in_world_m, r.pelvis_quat_wxyz, &r.q_rad)
+    });
+    let terms = out.terms[0]
+        .iter()
+        .copied()
+        .chain(out.task_terms[..k_terms].iter().copied())
+        .chain(std::iter::once(f64::from(out.task_rewards[0])))
+        .collect();
+    if rollout.frames.last().is_some_and(|f| f.t_s >= t_s) {
+        return;
+    }
+    rollout.frames.push(render::Frame {
+        t_s,
+        qpos: qpos.to_vec(),
+        reference_qpos,
+        terms,
+    });
 }
 
 /// Print an evaluation report.
@@ -744,8 +816,59 @@ pub(crate) fn run_of(checkpoint: &Path) -> Option<PathBuf> {
         .filter(|r| r.join("config.json").is_file())
 }
 
+/// What `trainer eval` (and `trainer render` of a checkpoint) evaluates: the policy, the
+/// configuration and the release time, from the arguments.
+pub(crate) struct EvalSetup {
+    /// The policy.
+    pub policy: EvalPolicy,
+    /// The run's configuration with the arguments applied.
+    pub cfg: TrainConfig,
+    /// Release time, s (`None`: never released).
+    pub tau_s: Option<f64>,
+    /// Where a scratch reference (`crouch`) was written: remove it once evaluated.
+    pub scratch: PathBuf,
+}
+
 /// `trainer eval`.
 pub fn eval(a: &EvalArgs) -> Result<()> {
+    let EvalSetup {
+        policy,
+        cfg,
+        tau_s,
+        scratch,
+    } = eval_setup(a)?;
+    let evaluated = evaluate_with(
+        &EvalRun {
+            policy: &policy,
+            after: None,
+            record_q: false,
+            record_rollout: a.html.is_some(),
+        },
+        &cfg,
+        a.episodes,
+        &a.checkpoint,
+        tau_s,
+    );
+    let _ = std::fs::remove_dir_all(&scratch);
+    let (r, _, rollout) = evaluated?;
+    print_report(&r);
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&r)?)
+            .with_context(|| format!("write {}", p.display()))?;
+        println!("  wrote {}", p.display());
+    }
+    if let (Some(p), Some(rollout)) = (&a.html, rollout) {
+        crate::show::write_player(
+            p,
+            &[rollout],
+            &format!("tracc: evaluation of {}", a.checkpoint),
+        )?;
+    }
+    Ok(())
+}
+
+/// The evaluation the arguments describe.
+pub(crate) fn eval_setup(a: &EvalArgs) -> Result<EvalSetup> {
     let scripted = a.checkpoint.strip_prefix("scripted:");
     let untrained = a.checkpoint.strip_prefix("untrained:");
     let run = a.run.clone().or_else(|| {
@@ -825,15 +948,12 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if let (EvalPolicy::Net(p), Some(d)) = (&mut policy, a.device) {
         p.set_device(d.tch()?);
     }
-    let r = evaluate(&policy, &cfg, a.episodes, &a.checkpoint, tau)?;
-    let _ = std::fs::remove_dir_all(&scratch);
-    print_report(&r);
-    if let Some(p) = &a.json {
-        std::fs::write(p, serde_json::to_string_pretty(&r)?)
-            .with_context(|| format!("write {}", p.display()))?;
-        println!("  wrote {}", p.display());
-    }
-    Ok(())
+    Ok(EvalSetup {
+        policy,
+        cfg,
+        tau_s: tau,
+        scratch,
+    })
 }
 
 /// Arguments of `trainer bench-train`.

@@ -23,6 +23,10 @@ fn the_pipeline_runs_every_stage_resumes_as_a_no_op_and_exports_tau_star() {
         "2",
         "--sweep-points",
         "3",
+        "--video-width",
+        "160",
+        "--video-height",
+        "120",
     ];
     let out = ok(&trainer(&args));
     assert!(
@@ -46,6 +50,39 @@ fn the_pipeline_runs_every_stage_resumes_as_a_no_op_and_exports_tau_star() {
         "summary.json",
     ] {
         assert!(out_dir.join(f).is_file(), "{f} missing");
+    }
+    let player = std::fs::read_to_string(out_dir.join("player.html")).expect("player");
+    assert!(
+        player.contains("unified policy"),
+        "the player's takes are named"
+    );
+    drawn_clip(&out_dir, &out);
+    fn drawn_clip(out_dir: &std::path::Path, out: &str) {
+        if cfg!(not(tracc_headless_gl)) {
+            // Without a headless OpenGL (the render tests count as skipped) the pipeline
+            // says what it did not draw and why, and goes on.
+            assert!(out.contains("not drawn"), "{out}");
+            return;
+        }
+        // The clip of the unified policy released at τ*, drawn offscreen: MP4 where ffmpeg is
+        // installed, else an animated PNG; the still at τ* is of the size asked for.
+        let video = ["video.mp4", "video.png"]
+            .iter()
+            .map(|f| out_dir.join(f))
+            .find(|p| p.is_file())
+            .expect("video.mp4 or video.png");
+        let frames = render::video::count_frames(&video).expect("count the video's frames");
+        assert!(frames > 0, "{frames} frames");
+        assert!(
+            out.contains(&format!("drew {frames} frames at τ*")),
+            "{out}"
+        );
+        let still = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(out_dir.join("frame.png")).expect("still"),
+        ))
+        .read_info()
+        .expect("png");
+        assert_eq!((still.info().width, still.info().height), (160, 120));
     }
     // Every candidate of the spec had a run folder with the same budget.
     let sel = json(&out_dir.join("select-reward/selection.json"));
@@ -96,6 +133,30 @@ fn the_pipeline_runs_every_stage_resumes_as_a_no_op_and_exports_tau_star() {
     let again = ok(&trainer(&args));
     assert!(again.contains("reward selection done"), "{again}");
     assert_eq!(std::fs::read(&ck).expect("read"), before);
+
+    // `sweep --html`: the player with the window's ends and τ* as takes (measure only).
+    let html = d.join("sweep.html");
+    let out = ok(&trainer(&[
+        "sweep",
+        s(&ck),
+        "--out",
+        s(&d.join("sweep-again")),
+        "--points",
+        "1",
+        "--episodes",
+        "1",
+        "--no-write",
+        "--html",
+        s(&html),
+    ]));
+    assert!(out.contains("wrote the player"), "{out}");
+    let page = std::fs::read_to_string(&html).expect("sweep player");
+    assert!(page.contains("τ*"), "the sweep's player names τ*");
+    assert_eq!(
+        std::fs::read(&ck).expect("read"),
+        before,
+        "--no-write kept the checkpoint"
+    );
 
     // Chaining at a release the tiny tracker reaches: start states, a completion policy, the
     // jerk comparison.
@@ -177,6 +238,7 @@ fn every_task_runs_the_pipeline_end_to_end_on_its_synthetic_attempt() {
             "--sweep-points",
             "1",
             "--no-ablations",
+            "--no-render",
         ]));
         assert!(
             out.contains(&format!("synthetic {task} attempt")),

@@ -1,6 +1,10 @@
 //! `cargo xtask <command>`: everything a fresh machine needs, in the project's own files.
 //!
-//! - `setup`: install what is missing, idempotently: libclang (apt) for bindgen, and from
+//! - `setup`: install what is missing, idempotently: libclang (apt) for bindgen; the Debian
+//!   packages the tests and the renderer need (apt: headless GL `libegl1 libegl-mesa0
+//!   libgl1-mesa-dri libosmesa6`, `ffmpeg`, `chromium chromium-driver` for the HTML player's
+//!   browser test); three.js (`three@0.170.0`, the HTML player's 3-D library) from the npm
+//!   registry, sha512- and sha256-pinned, into `.deps/three-0.170.0/`; and from
 //!   sha256-pinned PyPI wheels, unpacked (never imported) into `.deps/`: MuJoCo
 //!   (`mujoco-core==4.0.1`), ONNX Runtime (`onnxruntime==1.31.1`) and the CPU part of libtorch
 //!   (`torch==2.13.0` plus the two small CUDA runtime libraries `libtorch_cpu` links).
@@ -10,7 +14,8 @@
 //! - `test`: setup, then format check, clippy (`-D warnings`), the whole test suite and the docs.
 //! - `bench`: setup plus the Python peers (`mujoco==4.0.1`, `mink`, `daqp` in a venv under
 //!   `.deps/`), then `trainer bench-sim`, `trainer bench-retarget`, `trainer bench-train`
-//!   (training throughput at 1 and 2 threads and where an iteration's time goes), the policy inference
+//!   (training throughput at 1 and 2 threads and where an iteration's time goes), `trainer
+//!   bench-render` (offscreen drawing and the video encoders), the policy inference
 //!   benchmark (`cargo bench --bench policy`) and `runtime bench` (tick compute, shared-memory
 //!   round trip, 60 s of 30 Hz loop jitter).
 //! - `fuzz`: setup, then every decoder that takes a file or a message fuzzed for a bounded
@@ -281,6 +286,8 @@ const PEER_REQUIREMENTS: &[&str] = &[
     "mink==1.3.0",
     "daqp==0.11.0",
     "torch==2.13.0",
+    // `mujoco.Renderer`'s EGL context (`MUJOCO_GL=egl`), the peer of `bench-render`.
+    "PyOpenGL==3.1.9",
 ];
 
 /// The demo's end: drive the pipeline's exported unified policy in the runtime's simulated
@@ -322,9 +329,36 @@ fn demo_runtime(root: &Path, task: &str) -> Result<()> {
     let mut eval = runtime.to_vec();
     eval.extend(["eval", &l, "--spec", task]);
     cargo(root, &eval, &[])?;
+    // The replay also writes the run as the interactive player, and the log is drawn into a
+    // video: what the runtime did, beside the pipeline's report, clip and player.
+    let html = out.join("unified-run.html").to_string_lossy().into_owned();
+    let drawn = out.join("unified-run").to_string_lossy().into_owned();
     let mut replay = runtime.to_vec();
-    replay.extend(["replay", &l, "--policy", &p, "--reference", &r]);
-    cargo(root, &replay, &[])
+    replay.extend([
+        "replay",
+        &l,
+        "--policy",
+        &p,
+        "--reference",
+        &r,
+        "--spec",
+        task,
+        "--html",
+        &html,
+    ]);
+    cargo(root, &replay, &[])?;
+    let mut render = runtime.to_vec();
+    render.extend([
+        "render",
+        &l,
+        "--reference",
+        &r,
+        "--spec",
+        task,
+        "--out",
+        &drawn,
+    ]);
+    cargo(root, &render, &[])
 }
 
 fn main() -> Result<()> {
@@ -373,6 +407,7 @@ fn main() -> Result<()> {
                 ("bench-sim", &with_peer[..], rest),
                 ("bench-retarget", &with_peer[..], &[][..]),
                 ("bench-train", &with_peer[..], &[][..]),
+                ("bench-render", &with_peer[..], &[][..]),
             ] {
                 let mut cmd = vec!["run", "--release", "--package", "trainer", "--", bench];
                 cmd.extend_from_slice(args);
@@ -401,7 +436,8 @@ fn main() -> Result<()> {
         _ => {
             eprintln!(
                 "usage: cargo xtask <setup|demo|test|bench|fuzz> [args]\n\
-                 \n  setup   install libclang (apt); unpack MuJoCo {MUJOCO_VERSION}, ONNX Runtime, libtorch into .deps/\
+                 \n  setup   install libclang, GL, ffmpeg, Chromium (apt); three.js (npm), MuJoCo {MUJOCO_VERSION},\
+                 \n          ONNX Runtime, libtorch into .deps/\
                  \n          (--cuda: the CUDA 13 build of libtorch and its NVIDIA libraries, about 3 GB)\
                  \n  demo    setup, then run the main job on the embedded default\
                  \n  test    setup, then fmt --check, clippy -D warnings, cargo test, cargo doc\
@@ -543,6 +579,8 @@ fn cargo_test(root: &Path, extra: &[String]) -> Result<(u64, u64, u64, Vec<Strin
 
 fn setup(root: &Path, cuda: bool) -> Result<()> {
     ensure_libclang()?;
+    ensure_apt_packages()?;
+    ensure_npm(root, &THREE)?;
     for dep in [&MUJOCO, &ONNXRUNTIME] {
         ensure_dep(root, dep)?;
     }
@@ -604,21 +642,233 @@ fn ensure_libclang() -> Result<()> {
         return Ok(());
     }
     eprintln!("xtask: libclang not found; installing libclang-dev with apt-get (bindgen needs it)");
-    let apt = |args: &[&str]| -> Result<()> {
-        let mut cmd = if is_root() {
-            Command::new("apt-get")
-        } else {
-            let mut c = Command::new("sudo");
-            c.arg("apt-get");
-            c
-        };
-        run(cmd.args(args).env("DEBIAN_FRONTEND", "noninteractive"))
-    };
     apt(&["update", "-qq"]).context("apt-get update (needed to install libclang-dev)")?;
     apt(&["install", "-y", "-qq", "libclang-dev"]).context("apt-get install libclang-dev")?;
     if !libclang_present() {
         bail!("libclang-dev was installed but no libclang*.so was found; set LIBCLANG_PATH");
     }
+    Ok(())
+}
+
+// ---------------------------------------------------------------- Debian packages
+
+/// Debian packages the tests and the renderer need: headless OpenGL for MuJoCo's offscreen
+/// renderer (EGL with Mesa, or OSMesa), ffmpeg for videos, Chromium and its driver for the
+/// HTML player's browser test.
+const APT_PACKAGES: &[&str] = &[
+    "libegl1",
+    "libegl-mesa0",
+    "libgl1-mesa-dri",
+    "libosmesa6",
+    "ffmpeg",
+    "chromium",
+    "chromium-driver",
+];
+
+/// Whether dpkg has `package` installed (`None`: dpkg-query cannot be started, not Debian).
+fn dpkg_installed(package: &str) -> Option<bool> {
+    let out = Command::new("dpkg-query")
+        .args(["-W", "-f=${Status}", package])
+        .output()
+        .ok()?;
+    Some(out.status.success() && String::from_utf8_lossy(&out.stdout).ends_with(" installed"))
+}
+
+/// Install the [`APT_PACKAGES`] that are missing (one `apt-get update`, then only those, without
+/// recommends); nothing to do, no apt at all, when all are there.
+fn ensure_apt_packages() -> Result<()> {
+    let mut missing = Vec::new();
+    for &package in APT_PACKAGES {
+        match dpkg_installed(package) {
+            Some(true) => {}
+            Some(false) => missing.push(package),
+            None => {
+                eprintln!(
+                    "xtask: dpkg-query not found (not Debian?); install the equivalents of {} yourself",
+                    APT_PACKAGES.join(" ")
+                );
+                return Ok(());
+            }
+        }
+    }
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let list = missing.join(" ");
+    eprintln!(
+        "xtask: installing {list} with apt-get (headless GL, ffmpeg, Chromium for the tests and the renderer)"
+    );
+    apt(&["update", "-qq"])
+        .with_context(|| format!("apt-get update (needed to install {list})"))?;
+    let mut args = vec!["install", "-y", "-qq", "--no-install-recommends"];
+    args.extend_from_slice(&missing);
+    apt(&args).with_context(|| format!("apt-get install {list}"))?;
+    if let Some(still) = missing.iter().find(|p| dpkg_installed(p) != Some(true)) {
+        bail!("apt-get install {list} succeeded but {still} is still not installed");
+    }
+    Ok(())
+}
+
+/// `apt-get ARGS` non-interactively, through sudo unless root.
+fn apt(args: &[&str]) -> Result<()> {
+    let mut cmd = if is_root() {
+        Command::new("apt-get")
+    } else {
+        let mut c = Command::new("sudo");
+        c.arg("apt-get");
+        c
+    };
+    run(cmd.args(args).env("DEBIAN_FRONTEND", "noninteractive"))
+}
+
+// ---------------------------------------------------------------- npm packages
+
+/// A pinned package tarball from the npm registry, of which a few files are extracted.
+struct NpmTarball {
+    /// `name@version`, for messages.
+    spec: &'static str,
+    /// The registry's tarball URL.
+    url: &'static str,
+    /// The registry's `dist.integrity` (`npm view SPEC dist`): sha512, base64.
+    integrity_sha512: &'static str,
+    /// The tarball's sha256, hex, computed once from the verified download.
+    sha256: &'static str,
+    /// Folder under `.deps/`.
+    folder: &'static str,
+    /// (member in the tarball, file name under the folder).
+    members: &'static [(&'static str, &'static str)],
+}
+
+/// three.js 0.170.0, the HTML player's 3-D library (`render/build.rs` reads it from here):
+/// the last version whose `build/three.module.min.js` is self-contained (later ones import a
+/// separate `three.core` file). MIT licence, shipped alongside.
+const THREE: NpmTarball = NpmTarball {
+    spec: "three@0.170.0",
+    url: "https://registry.npmjs.org/three/-/three-0.170.0.tgz",
+    integrity_sha512: "sha512-FQK+LEpYc0fBD+J8g6oSEyyNzjp+Q7Ks1C568WWaoMRLW+TkNNWmenWeGgJjV105Gd+p/2ql1ZcjYvNiPZBhuQ==",
+    sha256: "4a608a355dcaba72e0e5383cdc814303f5b6060b43c238cdf6932dceb699238d",
+    folder: "three-0.170.0",
+    members: &[
+        ("package/build/three.module.min.js", "three.module.min.js"),
+        ("package/LICENSE", "LICENSE"),
+    ],
+};
+
+/// Standard base64 (with padding), for comparing against npm's `integrity` strings.
+fn base64(bytes: &[u8]) -> String {
+    use base64::Engine as _;
+    base64::engine::general_purpose::STANDARD.encode(bytes)
+}
+
+/// Check a downloaded tarball against both pins; the error names the file and the mismatch.
+fn verify_tarball(path: &Path, pkg: &NpmTarball) -> Result<()> {
+    let bytes = fs::read(path).with_context(|| format!("read {}", path.display()))?;
+    let integrity = format!("sha512-{}", base64(&sha2::Sha512::digest(&bytes)));
+    if integrity != pkg.integrity_sha512 {
+        bail!(
+            "{}: integrity {integrity} does not match the npm registry's pinned {} for {}",
+            path.display(),
+            pkg.integrity_sha512,
+            pkg.spec
+        );
+    }
+    let sha256: String = Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    if sha256 != pkg.sha256 {
+        bail!(
+            "{}: sha256 {sha256} does not match the pinned {} for {}",
+            path.display(),
+            pkg.sha256,
+            pkg.spec
+        );
+    }
+    Ok(())
+}
+
+/// Download (curl), verify and extract (tar) a pinned npm tarball's members into
+/// `.deps/<folder>` unless the same pinned tarball already is there.
+fn ensure_npm(root: &Path, pkg: &NpmTarball) -> Result<()> {
+    let deps = root.join(".deps");
+    let dir = deps.join(pkg.folder);
+    let stamp = format!("{}\n{}\n", pkg.integrity_sha512, pkg.sha256);
+    let installed = fs::read_to_string(dir.join(".installed")).is_ok_and(|s| s == stamp)
+        && pkg.members.iter().all(|(_, file)| dir.join(file).is_file());
+    if installed {
+        return Ok(());
+    }
+    let downloads = deps.join("npm");
+    fs::create_dir_all(&downloads).with_context(|| format!("create {}", downloads.display()))?;
+    let tarball = downloads.join(
+        pkg.url
+            .rsplit('/')
+            .next()
+            .with_context(|| format!("{}: no file name in the URL {}", pkg.spec, pkg.url))?,
+    );
+    if !(tarball.is_file() && verify_tarball(&tarball, pkg).is_ok()) {
+        eprintln!("xtask: downloading {} from the npm registry", pkg.spec);
+        let partial = tarball.with_extension("tgz.partial");
+        run(Command::new("curl")
+            .args([
+                "--fail",
+                "--silent",
+                "--show-error",
+                "--location",
+                "--retry",
+                "3",
+            ])
+            .arg("--output")
+            .arg(&partial)
+            .arg(pkg.url))
+        .with_context(|| format!("download {} from {} (curl is required)", pkg.spec, pkg.url))?;
+        verify_tarball(&partial, pkg)?;
+        fs::rename(&partial, &tarball)
+            .with_context(|| format!("rename {} to {}", partial.display(), tarball.display()))?;
+    }
+    let tmp = deps.join(format!("{}.partial", pkg.folder));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).with_context(|| format!("remove {}", tmp.display()))?;
+    }
+    let unpacked = tmp.join("unpacked");
+    fs::create_dir_all(&unpacked).with_context(|| format!("create {}", unpacked.display()))?;
+    run(Command::new("tar")
+        .arg("-xzf")
+        .arg(&tarball)
+        .arg("-C")
+        .arg(&unpacked)
+        .args(pkg.members.iter().map(|(member, _)| member)))
+    .with_context(|| {
+        format!(
+            "extract {} from {} (tar is required)",
+            pkg.members
+                .iter()
+                .map(|(m, _)| *m)
+                .collect::<Vec<_>>()
+                .join(", "),
+            tarball.display()
+        )
+    })?;
+    for &(member, file) in pkg.members {
+        let from = unpacked.join(member);
+        if !from.is_file() {
+            bail!(
+                "{}: the {} tarball holds no {member}",
+                tarball.display(),
+                pkg.spec
+            );
+        }
+        fs::rename(&from, tmp.join(file))
+            .with_context(|| format!("move {} into {}", from.display(), tmp.display()))?;
+    }
+    fs::remove_dir_all(&unpacked).with_context(|| format!("remove {}", unpacked.display()))?;
+    fs::write(tmp.join(".installed"), &stamp)?;
+    if dir.exists() {
+        fs::remove_dir_all(&dir).with_context(|| format!("remove {}", dir.display()))?;
+    }
+    fs::rename(&tmp, &dir)
+        .with_context(|| format!("rename {} to {}", tmp.display(), dir.display()))?;
+    eprintln!("xtask: {} extracted into {}", pkg.spec, dir.display());
     Ok(())
 }
 
@@ -831,4 +1081,38 @@ fn peer_python(root: &Path) -> Result<PathBuf> {
         .args(PEER_REQUIREMENTS))?;
     fs::write(&marker, want)?;
     Ok(python)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn npm_tarball_pins_are_checked_both() {
+        let dir = std::env::temp_dir().join(format!("xtask-npm-{}", std::process::id()));
+        fs::create_dir_all(&dir).expect("dir");
+        let file = dir.join("not-three.tgz");
+        fs::write(&file, b"not the tarball").expect("write");
+        let err = verify_tarball(&file, &THREE).expect_err("a wrong file");
+        let message = format!("{err:#}");
+        assert!(
+            message.contains("integrity") && message.contains("three@0.170.0"),
+            "{message}"
+        );
+        // The sha512 of this file, with a wrong sha256 pin: the sha256 check names itself.
+        let integrity = format!(
+            "sha512-{}",
+            base64(&sha2::Sha512::digest(b"not the tarball"))
+        );
+        let pkg = NpmTarball {
+            integrity_sha512: Box::leak(integrity.into_boxed_str()),
+            ..THREE
+        };
+        let message = format!(
+            "{:#}",
+            verify_tarball(&file, &pkg).expect_err("wrong sha256")
+        );
+        assert!(message.contains("sha256"), "{message}");
+        fs::remove_dir_all(&dir).expect("clean up");
+    }
 }

@@ -1,7 +1,8 @@
-//! Helpers shared by the runtime's end-to-end tests.
+//! Helpers shared by the runtime's end-to-end tests (each test binary uses some of them).
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 
 use g1_model::task::Task;
 use policy_export::{Checkpoint, PolicyConfig, onnx};
@@ -38,4 +39,15 @@ pub fn dds_sim(args: &[&str], stats: &Path, stderr: Stdio) -> Child {
         .stderr(stderr)
         .spawn()
         .expect("start the DDS sim")
+}
+
+/// The `runtime` binary run to completion with `args` (no `LD_LIBRARY_PATH`: the rpath must
+/// find every native library; no backtraces in the messages tests read).
+pub fn runtime(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_runtime"))
+        .env_remove("LD_LIBRARY_PATH")
+        .env("RUST_BACKTRACE", "0")
+        .args(args)
+        .output()
+        .expect("run runtime")
 }
