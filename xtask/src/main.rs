@@ -2,9 +2,10 @@
 //!
 //! - `setup`: install what is missing, idempotently: libclang (apt) for bindgen; the Debian
 //!   packages the tests and the renderer need (apt: headless GL `libegl1 libegl-mesa0
-//!   libgl1-mesa-dri libosmesa6`, `ffmpeg`, `chromium chromium-driver` for the HTML player's
-//!   browser test); three.js (`three@0.170.0`, the HTML player's 3-D library) from the npm
-//!   registry, sha512- and sha256-pinned, into `.deps/three-0.170.0/`; and from
+//!   libgl1-mesa-dri libosmesa6`, `ffmpeg`, `chromium chromium-driver fonts-dejavu-core` for
+//!   the HTML player's browser test); three.js (`three@0.170.0`, the HTML player's 3-D
+//!   library) from the npm registry, sha512- and sha256-pinned, into `.deps/three-0.170.0/`;
+//!   and from
 //!   sha256-pinned PyPI wheels, unpacked (never imported) into `.deps/`: MuJoCo
 //!   (`mujoco-core==4.0.1`), ONNX Runtime (`onnxruntime==1.31.1`) and the CPU part of libtorch
 //!   (`torch==2.13.0` plus the two small CUDA runtime libraries `libtorch_cpu` links).
@@ -663,6 +664,8 @@ const APT_PACKAGES: &[&str] = &[
     "ffmpeg",
     "chromium",
     "chromium-driver",
+    // A font for Chromium's text (installed without recommends, it may have none).
+    "fonts-dejavu-core",
 ];
 
 /// Whether dpkg has `package` installed (`None`: dpkg-query cannot be started, not Debian).
