@@ -499,6 +499,41 @@ impl Model {
         // SAFETY: nbody entries.
         unsafe { view(self.raw().body_mass, self.nbody()) }
     }
+    /// Each body's root: the child of the world its kinematic tree hangs from (`body_rootid`).
+    pub fn body_root_ids(&self) -> &[i32] {
+        // SAFETY: nbody entries.
+        unsafe { view(self.raw().body_rootid, self.nbody()) }
+    }
+    /// Each body's weld target (`body_weldid`; 0: welded to the world, it never moves).
+    pub fn body_weld_ids(&self) -> &[i32] {
+        // SAFETY: nbody entries.
+        unsafe { view(self.raw().body_weldid, self.nbody()) }
+    }
+    /// Each body's mocap index (`body_mocapid`; -1: not a mocap body).
+    pub fn body_mocap_ids(&self) -> &[i32] {
+        // SAFETY: nbody entries.
+        unsafe { view(self.raw().body_mocapid, self.nbody()) }
+    }
+    /// Each geom's type (`geom_type`, an `mjtGeom`).
+    pub fn geom_types(&self) -> &[i32] {
+        // SAFETY: ngeom entries.
+        unsafe { view(self.raw().geom_type, self.ngeom()) }
+    }
+    /// Each geom's visibility group (`geom_group`; MuJoCo shows 0–2 by default).
+    pub fn geom_groups(&self) -> &[i32] {
+        // SAFETY: ngeom entries.
+        unsafe { view(self.raw().geom_group, self.ngeom()) }
+    }
+    /// Each geom's body (`geom_bodyid`).
+    pub fn geom_body_ids(&self) -> &[i32] {
+        // SAFETY: ngeom entries.
+        unsafe { view(self.raw().geom_bodyid, self.ngeom()) }
+    }
+    /// Each geom's colour, RGBA (`geom_rgba`, 4 per geom).
+    pub fn geom_rgba(&self) -> &[f32] {
+        // SAFETY: 4·ngeom entries.
+        unsafe { view(self.raw().geom_rgba, 4 * self.ngeom()) }
+    }
     /// Parent body of each body.
     pub fn body_parent(&self, body: usize) -> Result<usize> {
         self.check("body", body, self.nbody())?;

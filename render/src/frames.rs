@@ -70,22 +70,6 @@ impl Default for FrameOptions {
     }
 }
 
-/// Which model geoms are the G1's colliders (group 3, on a body below the world).
-fn robot_geoms(model: &Model) -> Vec<bool> {
-    let m = model.raw();
-    let n = model.ngeom();
-    // SAFETY: MuJoCo sizes geom_group and geom_bodyid by ngeom.
-    let (group, body) = unsafe {
-        (
-            std::slice::from_raw_parts(m.geom_group, n),
-            std::slice::from_raw_parts(m.geom_bodyid, n),
-        )
-    };
-    (0..n)
-        .map(|g| group[g] == ROBOT_GEOM_GROUP && body[g] > 0)
-        .collect()
-}
-
 /// Draws frames of rollouts in one scene: a GL context's renderer plus the two states (the
 /// rollout's and the ghost's).
 pub struct FrameRenderer<'gl> {
@@ -122,7 +106,7 @@ impl<'gl> FrameRenderer<'gl> {
             renderer,
             data: Data::new(&model)?,
             ghost: Data::new(&model)?,
-            robot: robot_geoms(&model),
+            robot: crate::rollout::robot_geoms(&model)?,
             options,
         })
     }

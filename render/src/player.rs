@@ -120,65 +120,6 @@ struct TakeData {
     pelvis_pos_in_world_m_f32_b64: String,
 }
 
-/// The per-geom and per-body arrays of `mjModel` this module reads, copied out.
-struct GeomTable {
-    kind: Vec<i32>,
-    group: Vec<i32>,
-    body: Vec<usize>,
-    rgba: Vec<[f32; 4]>,
-    /// Per body: welded to the world (does not move).
-    body_static: Vec<bool>,
-    /// Per body: the root body of its kinematic tree (a child of the world).
-    body_root: Vec<usize>,
-}
-
-/// `len` entries of an `mjModel` array (empty for a null pointer).
-///
-/// # Safety
-/// `ptr` must point at `len` initialised entries that live as long as the returned slice.
-unsafe fn model_array<'a, T>(ptr: *const T, len: usize) -> &'a [T] {
-    if ptr.is_null() || len == 0 {
-        &[]
-    } else {
-        // SAFETY: guaranteed by the caller.
-        unsafe { std::slice::from_raw_parts(ptr, len) }
-    }
-}
-
-impl GeomTable {
-    fn of(model: &mujoco::Model) -> GeomTable {
-        let raw = model.raw();
-        let (ngeom, nbody) = (model.ngeom(), model.nbody());
-        let index = |v: i32| usize::try_from(v).unwrap_or(0);
-        // SAFETY: a compiled mjModel holds ngeom entries in geom_type, geom_group and
-        // geom_bodyid, 4·ngeom in geom_rgba, nbody in body_weldid, body_mocapid and
-        // body_rootid; the slices are copied before `model` can go.
-        unsafe {
-            GeomTable {
-                kind: model_array(raw.geom_type, ngeom).to_vec(),
-                group: model_array(raw.geom_group, ngeom).to_vec(),
-                body: model_array(raw.geom_bodyid, ngeom)
-                    .iter()
-                    .map(|&b| index(b))
-                    .collect(),
-                rgba: model_array(raw.geom_rgba, 4 * ngeom)
-                    .chunks_exact(4)
-                    .map(|c| [c[0], c[1], c[2], c[3]])
-                    .collect(),
-                body_static: model_array(raw.body_weldid, nbody)
-                    .iter()
-                    .zip(model_array(raw.body_mocapid, nbody))
-                    .map(|(&weld, &mocap)| weld == 0 && mocap < 0)
-                    .collect(),
-                body_root: model_array(raw.body_rootid, nbody)
-                    .iter()
-                    .map(|&b| index(b))
-                    .collect(),
-            }
-        }
-    }
-}
-
 /// The player's name for a MuJoCo geom type; `None` for types it does not draw (meshes,
 /// height fields, SDFs: the task scenes have none).
 fn kind_name(kind: i32) -> Option<&'static str> {
@@ -243,21 +184,31 @@ fn take_data(rollout: &Rollout) -> Result<TakeData> {
         )));
     }
     let pelvis = model.body_id(g1_model::ROOT_BODY)?;
-    let table = GeomTable::of(&model);
+    let robot_geom = crate::rollout::robot_geoms(&model)?;
     let mut data = mujoco::Data::new(&model)?;
+    let (types, groups, bodies, rgbas) = (
+        model.geom_types(),
+        model.geom_groups(),
+        model.geom_body_ids(),
+        model.geom_rgba(),
+    );
+    // Bodies welded to the world and not mocap never move.
+    let (welds, mocaps) = (model.body_weld_ids(), model.body_mocap_ids());
+    let body_static = |b: usize| welds.get(b) == Some(&0) && mocaps.get(b).is_none_or(|&m| m < 0);
 
     // Which geoms are drawn, and how.
     let mut geoms = Vec::new();
     let mut geom_ids = Vec::new();
     for g in 0..model.ngeom() {
-        let (Some(kind), Some(&group), Some(&body), Some(&rgba)) = (
-            table.kind.get(g).copied().and_then(kind_name),
-            table.group.get(g),
-            table.body.get(g),
-            table.rgba.get(g),
+        let (Some(kind), Some(&group), Some(body), Some(rgba)) = (
+            types.get(g).copied().and_then(kind_name),
+            groups.get(g),
+            bodies.get(g).and_then(|&b| usize::try_from(b).ok()),
+            rgbas.get(4 * g..4 * g + 4),
         ) else {
             continue;
         };
+        let rgba = [rgba[0], rgba[1], rgba[2], rgba[3]];
         // MuJoCo's groups 0–2 are shown by default; 3 holds the G1's colliders. Higher groups
         // are not drawn.
         if group > 3 {
@@ -266,9 +217,9 @@ fn take_data(rollout: &Rollout) -> Result<TakeData> {
         let name = model
             .name(mujoco::ObjType::Geom, g)
             .unwrap_or_else(|| format!("geom {g}"));
-        let role = if table.body_root.get(body) == Some(&pelvis) {
+        let role = if robot_geom.get(g).copied().unwrap_or(false) {
             Role::Robot
-        } else if table.body_static.get(body).copied().unwrap_or(true) {
+        } else if body_static(body) {
             Role::World
         } else {
             Role::Object
@@ -533,11 +484,7 @@ mod tests {
         assert_eq!(geoms.len(), model.ngeom());
         let robot = t0["robot"].as_array().expect("robot").len();
         let moving = t0["moving"].as_array().expect("moving").len();
-        let colliders = GeomTable::of(&model)
-            .group
-            .iter()
-            .filter(|&&g| g == 3)
-            .count();
+        let colliders = model.geom_groups().iter().filter(|&&g| g == 3).count();
         assert_eq!(robot, colliders, "every G1 collider (group 3)");
         assert!(robot >= 20, "{robot} robot geoms");
         assert_eq!(moving, robot + 1, "the robot and the ball move");

@@ -35,6 +35,24 @@ pub fn drawn_model(scene: &Scene) -> Result<Arc<mujoco::Model>> {
     Ok(Arc::new(mujoco::Model::from_xml_str(&drawn_mjcf(scene))?))
 }
 
+/// Which geoms of a scene's model are the G1's: those on a body whose kinematic tree hangs
+/// from the pelvis (the frames recolour them and draw them again as the ghost; the player
+/// poses them per frame).
+pub fn robot_geoms(model: &mujoco::Model) -> Result<Vec<bool>> {
+    let pelvis = i32::try_from(model.body_id(g1_model::ROOT_BODY)?).unwrap_or(-1);
+    let roots = model.body_root_ids();
+    Ok(model
+        .geom_body_ids()
+        .iter()
+        .map(|&b| {
+            usize::try_from(b)
+                .ok()
+                .and_then(|b| roots.get(b))
+                .is_some_and(|&r| r == pelvis)
+        })
+        .collect())
+}
+
 /// One control step of a rollout.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
