@@ -493,13 +493,22 @@ fn player_plays_in_headless_chromium() {
         changed > 500,
         "the picture did not change: {changed} pixels"
     );
-    // The button toggles (playback may have reached the end and stopped by now).
-    let before = session.js("return window.traccPlayer.playing;");
-    session.click("#play");
-    let after = session.js("return window.traccPlayer.playing;");
-    assert!(
-        before.is_boolean() && after.is_boolean() && before != after,
-        "#play does not toggle: {before} then {after}"
+    // The button toggles: play, then pause. The real (WebDriver) click that starts playing is
+    // checked above; the toggle itself is checked in one script, with the DOM's `click()` (a
+    // click event to the same handler, though not a trusted one), because while the page
+    // plays it draws every frame in software, and on a loaded 2-core runner WebDriver's
+    // commands then wait for seconds (measured: a second click held back until the take had
+    // played to its end and paused itself, 37 s at 0.1×), so two commands cannot bracket a
+    // state.
+    let toggled = session.js(
+        "const p = window.traccPlayer; p.seek(0); const b = document.getElementById('play');\
+         const paused = p.playing; b.click(); const on = [p.playing, b.textContent];\
+         b.click(); return [paused, on, [p.playing, b.textContent]];",
+    );
+    assert_eq!(
+        toggled,
+        json!([false, [true, "❚❚ Pause"], [false, "▶ Play"]]),
+        "#play does not toggle"
     );
 
     // Dragging on the view orbits the camera, the wheel zooms: the picture changes each time
