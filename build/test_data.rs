@@ -87,13 +87,15 @@ pub fn main() {
         println!("cargo:rustc-cfg=tracc_headless_gl");
     }
     println!("cargo:rerun-if-env-changed=PATH");
-    let runs = |program: &str| {
-        std::process::Command::new(program)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if runs("ffmpeg") && runs("ffprobe") {
+    if runs("ffmpeg", "-version") && runs("ffprobe", "-version") {
         println!("cargo:rustc-cfg=tracc_ffmpeg");
     }
+}
+
+/// Whether `program flag` (a version query) starts and exits successfully.
+pub fn runs(program: &str, flag: &str) -> bool {
+    std::process::Command::new(program)
+        .arg(flag)
+        .output()
+        .is_ok_and(|o| o.status.success())
 }

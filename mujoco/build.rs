@@ -2,6 +2,8 @@
 //! with bindgen, compiles the error-recovery shim, and exports the library directory to
 //! dependents as `DEP_MUJOCO_LIB_DIR` so their binaries can carry an rpath.
 
+#[path = "../build/deps.rs"]
+mod deps;
 #[path = "../build/test_data.rs"]
 mod test_data;
 
@@ -12,28 +14,17 @@ use std::path::{Path, PathBuf};
 const MUJOCO_VERSION: &str = "4.0.1";
 const MUJOCO_VERSION_HEADER: &str = "4000001";
 
-fn fail(msg: &str) -> ! {
-    eprintln!("\nerror: {msg}\n");
-    std::process::exit(1);
-}
+use deps::fail;
 
 fn main() {
     // Whether a headless OpenGL is installed (`tracc_headless_gl`): the renderer's test is
     // compiled as ignored, with the reason, without one.
     test_data::main();
-    println!("cargo:rerun-if-env-changed=MUJOCO_DIR");
     println!("cargo:rerun-if-changed=csrc/shim.c");
     println!("cargo:rerun-if-changed=csrc/shim.h");
     println!("cargo:rerun-if-changed=csrc/gl.c");
     println!("cargo:rerun-if-changed=csrc/gl.h");
-    let manifest = PathBuf::from(env::var("CARGO_MANIFEST_DIR").unwrap_or_default());
-    let root = match env::var("MUJOCO_DIR") {
-        Ok(dir) => PathBuf::from(dir),
-        Err(_) => manifest
-            .join("..")
-            .join(".deps")
-            .join(format!("mujoco-{MUJOCO_VERSION}")),
-    };
+    let root = deps::folder("MUJOCO_DIR", "mujoco", MUJOCO_VERSION);
     let include = root.join("include");
     let lib = root.join("lib");
     let header = include.join("mujoco").join("mujoco.h");

@@ -6,21 +6,17 @@
 //! `TRACC_THREE_JS` and `TRACC_THREE_LICENSE`, so the player can inline them
 //! (`include_str!(env!("TRACC_THREE_JS"))`). `TRACC_THREE_DIR` overrides the folder.
 
+#[path = "../build/deps.rs"]
+mod deps;
 #[path = "../build/rpath.rs"]
 mod rpath;
 #[path = "../build/test_data.rs"]
 mod test_data;
 
-use std::env;
-use std::path::PathBuf;
+use deps::fail;
 
 /// The pinned three.js version (`xtask/src/main.rs` installs it).
 const THREE_VERSION: &str = "0.170.0";
-
-fn fail(msg: &str) -> ! {
-    eprintln!("\nerror: {msg}\n");
-    std::process::exit(1);
-}
 
 fn main() {
     rpath::main();
@@ -31,15 +27,7 @@ fn main() {
 }
 
 fn three_js() {
-    println!("cargo:rerun-if-env-changed=TRACC_THREE_DIR");
-    let manifest = PathBuf::from(env::var("CARGO_MANIFEST_DIR").unwrap_or_default());
-    let dir = match env::var("TRACC_THREE_DIR") {
-        Ok(dir) => PathBuf::from(dir),
-        Err(_) => manifest
-            .join("..")
-            .join(".deps")
-            .join(format!("three-{THREE_VERSION}")),
-    };
+    let dir = deps::folder("TRACC_THREE_DIR", "three", THREE_VERSION);
     let js = dir.join("three.module.min.js");
     let license = dir.join("LICENSE");
     if !js.is_file() || !license.is_file() {

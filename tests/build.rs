@@ -21,13 +21,9 @@ fn main() {
             println!("cargo:rerun-if-changed={program}");
         }
     }
-    let runs = |program: &str| {
-        std::process::Command::new(program)
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if runs("/usr/bin/chromium") && runs("/usr/bin/chromedriver") {
+    if test_data::runs("/usr/bin/chromium", "--version")
+        && test_data::runs("/usr/bin/chromedriver", "--version")
+    {
         println!("cargo:rustc-cfg=tracc_chromium");
     }
 }

@@ -3,22 +3,13 @@
 //! them, and a swapped policy or a truncated log is refused with a clear message.
 
 mod common;
-use common::runtime;
+use common::{random_policy, runtime, sim_run};
 
 use std::path::Path;
 use std::process::Output;
 
 use g1_model::task::Task;
 use policy_export::{Checkpoint, PolicyConfig, onnx};
-
-fn export(seed: u64, path: &Path) {
-    let config = PolicyConfig {
-        layers: 1,
-        head_hidden: vec![128],
-        ..PolicyConfig::paper(Task::BoxJump)
-    };
-    onnx::export_to_file(&Checkpoint::random(config, seed, 0.05), path).expect("export");
-}
 
 /// `runtime replay LOG --policy P [--reference R]`.
 fn replay(log: &Path, policy: &Path, reference: Option<&Path>) -> Output {
@@ -39,24 +30,11 @@ fn sim_runs_are_byte_identical_and_replay_verifies_them_random_weights() {
     let dir = std::env::temp_dir().join(format!("tracc-runtime-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
     let (policy, other) = (dir.join("p.onnx"), dir.join("q.onnx"));
-    export(1, &policy);
-    export(2, &other);
+    random_policy(1, &policy);
+    random_policy(2, &other);
     let logs = [dir.join("a.log"), dir.join("b.log")];
     for log in &logs {
-        let out = runtime(&[
-            "--backend".as_ref(),
-            "sim".as_ref(),
-            "--task".as_ref(),
-            "box-jump".as_ref(),
-            "--policy".as_ref(),
-            policy.as_os_str(),
-            "--tau".as_ref(),
-            "0.5".as_ref(),
-            "--duration".as_ref(),
-            "2".as_ref(),
-            "--log".as_ref(),
-            log.as_os_str(),
-        ]);
+        let out = sim_run(&policy, None, "2", log);
         assert!(
             out.status.success(),
             "{}",
@@ -107,7 +85,7 @@ fn a_reference_csv_is_followed_logged_and_required_for_replay_random_weights() {
     let dir = std::env::temp_dir().join(format!("tracc-runtime-ref-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
     let policy = dir.join("p.onnx");
-    export(3, &policy);
+    random_policy(3, &policy);
     // A 2 s reference: the standing pose walking its pelvis forward by 10 cm.
     let poses: Vec<_> = (0..60)
         .map(|k| {

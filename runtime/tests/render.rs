@@ -3,23 +3,11 @@
 //! size, the player written, and a log that is not one refused by name.
 
 mod common;
-use common::runtime;
+use common::{ok, random_policy, runtime, sim_run};
 
 use std::path::Path;
-use std::process::Output;
 
 use g1_model::task::Task;
-use policy_export::{Checkpoint, PolicyConfig, onnx};
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 fn png_size(path: &Path) -> (u32, u32) {
     let file = std::fs::File::open(path).expect("open png");
@@ -38,34 +26,14 @@ fn a_sim_log_is_drawn_one_frame_per_tick_with_its_reference_ghost_and_played() {
     let dir = std::env::temp_dir().join(format!("tracc-runtime-render-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
     let policy = dir.join("p.onnx");
-    let config = PolicyConfig {
-        layers: 1,
-        head_hidden: vec![128],
-        ..PolicyConfig::paper(Task::BoxJump)
-    };
-    onnx::export_to_file(&Checkpoint::random(config, 7, 0.05), &policy).expect("export");
+    random_policy(7, &policy);
     let reference = dir.join("attempt.ref");
     motion::synthetic::attempt(Task::BoxJump, 30.0)
         .expect("attempt")
         .save(&reference)
         .expect("save");
     let log = dir.join("run.log");
-    ok(&runtime(&[
-        "--backend".as_ref(),
-        "sim".as_ref(),
-        "--task".as_ref(),
-        "box-jump".as_ref(),
-        "--policy".as_ref(),
-        policy.as_os_str(),
-        "--reference".as_ref(),
-        reference.as_os_str(),
-        "--tau".as_ref(),
-        "0.5".as_ref(),
-        "--duration".as_ref(),
-        "1".as_ref(),
-        "--log".as_ref(),
-        log.as_os_str(),
-    ]));
+    ok(&sim_run(&policy, Some(&reference), "1", &log));
     let out = dir.join("drawn");
     let html = dir.join("run.html");
     let stdout = ok(&runtime(&[

@@ -4,12 +4,13 @@
 //! damping within the watchdog bound when the server is killed, and a clean start
 //! after a killed process left its shared-memory files behind.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use g1_model::task::Task;
-use policy_export::{Checkpoint, PolicyConfig, onnx};
 use runtime::log::{DampingReason, Safety, TickRecord, decode_header, records};
 
 const EXE: &str = env!("CARGO_BIN_EXE_runtime");
@@ -22,12 +23,7 @@ fn dir(name: &str) -> PathBuf {
 
 fn policy(dir: &Path) -> PathBuf {
     let path = dir.join("p.onnx");
-    let config = PolicyConfig {
-        layers: 1,
-        head_hidden: vec![128],
-        ..PolicyConfig::paper(Task::BoxJump)
-    };
-    onnx::export_to_file(&Checkpoint::random(config, 7, 0.05), &path).expect("export");
+    common::random_policy(7, &path);
     path
 }
 

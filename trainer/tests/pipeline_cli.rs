@@ -4,30 +4,13 @@
 //! release the tiny tracker reaches, and `--dry-run` at the paper preset.
 
 mod common;
-use common::{json, ok, s, trainer};
+use common::{json, ok, png_size, s, tiny_pipeline, trainer};
 
 #[test]
 fn the_pipeline_runs_every_stage_resumes_as_a_no_op_and_exports_tau_star() {
     let d = common::tmp("pipeline-cli", "box-jump");
     let out_dir = d.join("p");
-    let args = [
-        "pipeline",
-        "synthetic",
-        "--spec",
-        "box-jump",
-        "--preset",
-        "tiny",
-        "--out",
-        s(&out_dir),
-        "--episodes",
-        "2",
-        "--sweep-points",
-        "3",
-        "--video-width",
-        "160",
-        "--video-height",
-        "120",
-    ];
+    let args = tiny_pipeline(&out_dir, &["--video-width", "160", "--video-height", "120"]);
     let out = ok(&trainer(&args));
     assert!(
         out.contains("synthetic"),
@@ -77,12 +60,7 @@ fn the_pipeline_runs_every_stage_resumes_as_a_no_op_and_exports_tau_star() {
             out.contains(&format!("drew {frames} frames at τ*")),
             "{out}"
         );
-        let still = png::Decoder::new(std::io::BufReader::new(
-            std::fs::File::open(out_dir.join("frame.png")).expect("still"),
-        ))
-        .read_info()
-        .expect("png");
-        assert_eq!((still.info().width, still.info().height), (160, 120));
+        assert_eq!(png_size(&out_dir.join("frame.png")), (160, 120));
     }
     // Every candidate of the spec had a run folder with the same budget.
     let sel = json(&out_dir.join("select-reward/selection.json"));
@@ -222,24 +200,11 @@ fn every_task_runs_the_pipeline_end_to_end_on_its_synthetic_attempt() {
         "log-walk",
     ] {
         let out_dir = d.join(task);
-        let out = ok(&trainer(&[
-            "pipeline",
+        let out = ok(&trainer(&common::quickest_pipeline(
             "synthetic",
-            "--spec",
             task,
-            "--preset",
-            "tiny",
-            "--budget",
-            "0.34",
-            "--out",
-            s(&out_dir),
-            "--episodes",
-            "1",
-            "--sweep-points",
-            "1",
-            "--no-ablations",
-            "--no-render",
-        ]));
+            &out_dir,
+        )));
         assert!(
             out.contains(&format!("synthetic {task} attempt")),
             "{task}: {out}"

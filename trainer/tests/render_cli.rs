@@ -4,16 +4,7 @@
 //! written, and bad sizes refused naming the flag.
 
 mod common;
-use common::{ok, s, trainer};
-
-fn png_size(path: &std::path::Path) -> (u32, u32) {
-    let r = png::Decoder::new(std::io::BufReader::new(
-        std::fs::File::open(path).expect("open"),
-    ))
-    .read_info()
-    .expect("a PNG");
-    (r.info().width, r.info().height)
-}
+use common::{ok, png_size, s, trainer};
 
 #[test]
 #[cfg_attr(
@@ -72,9 +63,8 @@ fn a_reference_and_a_policy_evaluation_are_drawn_into_videos_stills_and_players(
 
     // A freshly initialised policy's evaluation at τ = 0.5 s: episode 0 until it falls or
     // the horizon; the still is at τ.
-    let drawn = d.join("policy");
-    let out = ok(&trainer(&[
-        "render",
+    // The policy and its episode, the same for `render` and `eval --html` below.
+    let policy = [
         "untrained:3",
         "--reference",
         s(&reference),
@@ -82,15 +72,25 @@ fn a_reference_and_a_policy_evaluation_are_drawn_into_videos_stills_and_players(
         "box-jump",
         "--tau",
         "0.5",
-        "--out",
-        s(&drawn),
-        "--width",
-        "160",
-        "--height",
-        "120",
-        "--format",
-        "apng",
-    ]));
+    ];
+    let drawn = d.join("policy");
+    let out = ok(&trainer(
+        &[
+            &["render"][..],
+            &policy,
+            &[
+                "--out",
+                s(&drawn),
+                "--width",
+                "160",
+                "--height",
+                "120",
+                "--format",
+                "apng",
+            ],
+        ]
+        .concat(),
+    ));
     assert!(out.contains("episode 0 of untrained:3"), "{out}");
     let n = render::video::count_frames(&drawn.join("video.png")).expect("apng");
     assert!(out.contains(&format!("rendered {n} frames")), "{out}");
@@ -99,20 +99,14 @@ fn a_reference_and_a_policy_evaluation_are_drawn_into_videos_stills_and_players(
 
     // `eval --html`: the same episode 0 in the player, beside the usual report.
     let eval_html = d.join("eval.html");
-    let out = ok(&trainer(&[
-        "eval",
-        "untrained:3",
-        "--reference",
-        s(&reference),
-        "--spec",
-        "box-jump",
-        "--tau",
-        "0.5",
-        "--episodes",
-        "2",
-        "--html",
-        s(&eval_html),
-    ]));
+    let out = ok(&trainer(
+        &[
+            &["eval"][..],
+            &policy,
+            &["--episodes", "2", "--html", s(&eval_html)],
+        ]
+        .concat(),
+    ));
     assert!(
         out.contains("survival") && out.contains("wrote the player"),
         "{out}"

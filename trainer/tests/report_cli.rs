@@ -5,7 +5,7 @@
 //! refusals that name the folder or the file.
 
 mod common;
-use common::{json, ok, s, trainer};
+use common::{json, ok, s, tiny_pipeline, trainer};
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -18,21 +18,7 @@ fn pipeline() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let out_dir = common::tmp("report-cli", "shared").join("p");
-        let out = ok(&trainer(&[
-            "pipeline",
-            "synthetic",
-            "--spec",
-            "box-jump",
-            "--preset",
-            "tiny",
-            "--out",
-            s(&out_dir),
-            "--episodes",
-            "2",
-            "--sweep-points",
-            "3",
-            "--no-render",
-        ]));
+        let out = ok(&trainer(&tiny_pipeline(&out_dir, &["--no-render"])));
         assert!(out.contains("report.html"), "the pipeline says so: {out}");
         out_dir
     })
@@ -297,24 +283,11 @@ fn a_retargeted_pipeline_reports_the_retarget_quality_and_what_did_not_run() {
     };
     let d = common::tmp("report-cli", "retarget");
     let p = d.join("p");
-    ok(&trainer(&[
-        "pipeline",
+    ok(&trainer(&common::quickest_pipeline(
         s(&input),
-        "--spec",
         "box-jump",
-        "--preset",
-        "tiny",
-        "--budget",
-        "0.34",
-        "--out",
-        s(&p),
-        "--episodes",
-        "1",
-        "--sweep-points",
-        "1",
-        "--no-ablations",
-        "--no-render",
-    ]));
+        &p,
+    )));
     let html = std::fs::read_to_string(p.join("report.html")).expect("the pipeline's report");
     assert!(!html.contains("class=\"synthetic\""));
     for row in [
