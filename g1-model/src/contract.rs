@@ -26,6 +26,21 @@
 //! The **heading frame** is the pelvis yaw frame: world axes rotated about +Z by the pelvis
 //! heading, origin at the pelvis. The reference block is **zeroed at and after τ** (`t ≥ τ`).
 //!
+//! ## The richer reference block, version [`RICH_LAYOUT_VERSION`] (opt-in)
+//! [`ReferenceBlock::Rich`] appends to the 18 values what the public G1 trackers give their
+//! policies — the reference's joint positions and velocities and its root orientation — masked
+//! at τ exactly like the 18 (so `ref_active` stays the block's first value):
+//!
+//! | field | size | frame, units |
+//! |---|---|---|
+//! | `ref_q_minus_default_rad` | 29 | reference joint positions − default standing pose, rad |
+//! | `ref_dq_rad_s` | 29 | reference joint velocities, rad/s |
+//! | `ref_root_rot6d_in_root` | 6 | the reference pelvis orientation in the robot's pelvis frame: the first two columns of `R_robotᵀ·R_ref`, column-major |
+//!
+//! A layout is (task, reference block); its version and descriptor say which, and a policy
+//! file carries them, so the runtime builds the observation the policy was trained on. The
+//! method's block stays version [`LAYOUT_VERSION`] with the same descriptor as before.
+//!
 //! ## The network input (masking after normalisation)
 //! The policy normalises the raw observation, `x = clip((obs − mean) · inv_std, ±c)`, and then
 //! multiplies the reference block of `x` by the raw `ref_active` value (1 before τ, 0 from τ
@@ -55,17 +70,24 @@ use crate::{JOINTS, NUM_JOINTS, pose};
 /// - 2: the task blocks frozen for the task layer (contact flags, hold progress, strike speed,
 ///   log progress); the reference block is masked after normalisation at the network input.
 pub const LAYOUT_VERSION: u32 = 2;
+/// Version of a layout with the richer reference block ([`ReferenceBlock::Rich`]).
+///
+/// - 3: layout 2 with `ref_q_minus_default_rad`, `ref_dq_rad_s` and `ref_root_rot6d_in_root`
+///   appended to the reference block.
+pub const RICH_LAYOUT_VERSION: u32 = 3;
 
 /// Size of the proprioception block.
 pub const PROPRIO_DIM: usize = 13 + 3 * NUM_JOINTS;
-/// Size of the reference block.
+/// Size of the method's reference block.
 pub const REFERENCE_DIM: usize = 18;
+/// Size of the richer reference block ([`ReferenceBlock::Rich`]).
+pub const RICH_REFERENCE_DIM: usize = REFERENCE_DIM + 2 * NUM_JOINTS + 6;
 /// Number of actions.
 pub const ACTION_DIM: usize = NUM_JOINTS;
 /// Largest task block of any task.
 pub const MAX_TASK_DIM: usize = 15;
-/// Largest observation of any task.
-pub const MAX_OBS_DIM: usize = PROPRIO_DIM + MAX_TASK_DIM + REFERENCE_DIM;
+/// Largest observation of any task and reference block.
+pub const MAX_OBS_DIM: usize = PROPRIO_DIM + MAX_TASK_DIM + RICH_REFERENCE_DIM;
 
 /// Which block a field belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -126,6 +148,79 @@ pub const REFERENCE_FIELDS: [Field; 8] = [
     f("ref_left_foot_offset_in_heading_m", Block::Reference, 3),
     f("ref_right_foot_offset_in_heading_m", Block::Reference, 3),
 ];
+
+/// Reference fields of the richer block, in order: the method's 18, then the trackers'.
+pub const RICH_REFERENCE_FIELDS: [Field; 11] = [
+    REFERENCE_FIELDS[0],
+    REFERENCE_FIELDS[1],
+    REFERENCE_FIELDS[2],
+    REFERENCE_FIELDS[3],
+    REFERENCE_FIELDS[4],
+    REFERENCE_FIELDS[5],
+    REFERENCE_FIELDS[6],
+    REFERENCE_FIELDS[7],
+    f("ref_q_minus_default_rad", Block::Reference, NUM_JOINTS),
+    f("ref_dq_rad_s", Block::Reference, NUM_JOINTS),
+    f("ref_root_rot6d_in_root", Block::Reference, 6),
+];
+
+/// Which reference block a layout carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReferenceBlock {
+    /// The method's 18 values (activity, phase, τ, root and hand/foot offsets).
+    #[default]
+    Method,
+    /// The method's 18, then the reference joint positions and velocities and root
+    /// orientation (module docs).
+    Rich,
+}
+
+impl ReferenceBlock {
+    /// Its size.
+    pub const fn dim(self) -> usize {
+        match self {
+            ReferenceBlock::Method => REFERENCE_DIM,
+            ReferenceBlock::Rich => RICH_REFERENCE_DIM,
+        }
+    }
+    /// Its fields, in order.
+    pub const fn fields(self) -> &'static [Field] {
+        match self {
+            ReferenceBlock::Method => &REFERENCE_FIELDS,
+            ReferenceBlock::Rich => &RICH_REFERENCE_FIELDS,
+        }
+    }
+    /// The layout version of a layout with this block.
+    pub const fn version(self) -> u32 {
+        match self {
+            ReferenceBlock::Method => LAYOUT_VERSION,
+            ReferenceBlock::Rich => RICH_LAYOUT_VERSION,
+        }
+    }
+    /// The block of a layout version (`None`: a version this build does not read).
+    pub const fn of_version(version: u32) -> Option<ReferenceBlock> {
+        match version {
+            LAYOUT_VERSION => Some(ReferenceBlock::Method),
+            RICH_LAYOUT_VERSION => Some(ReferenceBlock::Rich),
+            _ => None,
+        }
+    }
+    /// The block of a size (`None`: no block has it).
+    pub const fn of_dim(dim: usize) -> Option<ReferenceBlock> {
+        match dim {
+            REFERENCE_DIM => Some(ReferenceBlock::Method),
+            RICH_REFERENCE_DIM => Some(ReferenceBlock::Rich),
+            _ => None,
+        }
+    }
+    /// Name in configurations (`method`, `rich`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            ReferenceBlock::Method => "method",
+            ReferenceBlock::Rich => "rich",
+        }
+    }
+}
 
 /// A task-block field as a promotable constant expression.
 macro_rules! task_field {
@@ -205,17 +300,34 @@ pub const fn task_dim(task: Task) -> usize {
     sum(task_fields(task))
 }
 
-/// The observation layout of one task.
+/// The observation layout of one task and reference block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Layout {
     /// The task.
     pub task: Task,
+    /// The reference block.
+    pub reference: ReferenceBlock,
 }
 
 impl Layout {
-    /// Layout for a task.
+    /// Layout for a task, with the method's reference block.
     pub const fn new(task: Task) -> Layout {
-        Layout { task }
+        Layout {
+            task,
+            reference: ReferenceBlock::Method,
+        }
+    }
+    /// Layout for a task with a given reference block.
+    pub const fn with_reference(task: Task, reference: ReferenceBlock) -> Layout {
+        Layout { task, reference }
+    }
+    /// The layout's version (files carry it).
+    pub const fn version(&self) -> u32 {
+        self.reference.version()
+    }
+    /// Reference block size.
+    pub const fn reference_dim(&self) -> usize {
+        self.reference.dim()
     }
     /// Task block size.
     pub const fn task_dim(&self) -> usize {
@@ -231,7 +343,7 @@ impl Layout {
     }
     /// Total observation size.
     pub const fn obs_dim(&self) -> usize {
-        self.reference_offset() + REFERENCE_DIM
+        self.reference_offset() + self.reference.dim()
     }
     /// Every field with its offset, in order.
     pub fn fields(&self) -> impl Iterator<Item = (usize, Field)> + '_ {
@@ -239,7 +351,7 @@ impl Layout {
         PROPRIO_FIELDS
             .iter()
             .chain(task_fields(self.task))
-            .chain(REFERENCE_FIELDS.iter())
+            .chain(self.reference.fields().iter())
             .map(move |fld| {
                 let at = offset;
                 offset += fld.size;
@@ -256,7 +368,12 @@ impl Layout {
     /// The layout descriptor: `tracc-obs/<version>;task=<task>;<block>.<name>@<offset>+<size>;…`.
     /// Files carry it; a reader compares it verbatim.
     pub fn write_descriptor(&self, out: &mut impl core::fmt::Write) -> core::fmt::Result {
-        write!(out, "tracc-obs/{LAYOUT_VERSION};task={}", self.task.name())?;
+        write!(
+            out,
+            "tracc-obs/{};task={}",
+            self.version(),
+            self.task.name()
+        )?;
         for (offset, fld) in self.fields() {
             write!(
                 out,
@@ -349,6 +466,10 @@ pub struct ReferenceTargets {
     pub root_quat_wxyz: [f64; 4],
     /// Reference left hand, right hand, left foot, right foot, m.
     pub hands_feet_in_world_m: [[f64; 3]; 4],
+    /// Reference joint positions, motor order, rad (the richer block).
+    pub q_rad: [f64; NUM_JOINTS],
+    /// Reference joint velocities, motor order, rad/s (the richer block).
+    pub dq_rad_s: [f64; NUM_JOINTS],
 }
 
 /// Reference timing.
@@ -486,20 +607,22 @@ pub fn write_proprio(p: &Proprio, obs: &mut [f32]) -> Result<(), ContractError> 
     Ok(())
 }
 
-/// Write the reference block (`REFERENCE_DIM` values) into `block`: the offsets from the
-/// robot's current pelvis and end effectors to the reference, in the robot's heading frame,
-/// or all zeros from τ on.
+/// Write the reference block (`kind.dim()` values) into `block`: the offsets from the
+/// robot's current pelvis and end effectors to the reference, in the robot's heading frame
+/// (and for [`ReferenceBlock::Rich`] the reference's joints and root orientation), or all
+/// zeros from τ on.
 pub fn write_reference(
+    kind: ReferenceBlock,
     clock: &ReferenceClock,
     reference: &ReferenceTargets,
     robot_root_quat_wxyz: &[f64; 4],
     robot: &ReferenceTargets,
     block: &mut [f32],
 ) -> Result<(), ContractError> {
-    if block.len() != REFERENCE_DIM {
+    if block.len() != kind.dim() {
         return Err(ContractError::Length {
             what: "reference block",
-            expected: REFERENCE_DIM,
+            expected: kind.dim(),
             got: block.len(),
         });
     }
@@ -547,6 +670,22 @@ pub fn write_reference(
                 &robot.hands_feet_in_world_m[k],
             ),
         );
+    }
+    if kind == ReferenceBlock::Rich {
+        check_finite("ref_q_rad", &reference.q_rad)?;
+        check_finite("ref_dq_rad_s", &reference.dq_rad_s)?;
+        check_finite("ref_root_quat_wxyz", &reference.root_quat_wxyz)?;
+        let default = &pose::DEFAULT_STANDING.q_rad;
+        for i in 0..NUM_JOINTS {
+            block[at + i] = (reference.q_rad[i] - default[i]) as f32;
+        }
+        at += NUM_JOINTS;
+        put(block, &mut at, &reference.dq_rad_s);
+        // R_robotᵀ·R_ref: the reference orientation seen from the robot's pelvis.
+        let [w, x, y, z] = *robot_root_quat_wxyz;
+        let rel = crate::kinematics::quat_mul(&[w, -x, -y, -z], &reference.root_quat_wxyz);
+        put(block, &mut at, &rotate(&rel, &[1.0, 0.0, 0.0]));
+        put(block, &mut at, &rotate(&rel, &[0.0, 1.0, 0.0]));
     }
     Ok(())
 }
@@ -598,11 +737,12 @@ pub fn write_observation(
     obs[t0..t0 + layout.task_dim()].copy_from_slice(task_obs);
     let r0 = layout.reference_offset();
     write_reference(
+        layout.reference,
         clock,
         reference,
         &proprio.root_quat_wxyz,
         robot,
-        &mut obs[r0..r0 + REFERENCE_DIM],
+        &mut obs[r0..r0 + layout.reference_dim()],
     )
     .map_err(|e| (Block::Reference, e))
 }
@@ -610,7 +750,7 @@ pub fn write_observation(
 /// Zero the reference block of a whole observation (what the runtime does from τ on).
 pub fn mask_reference(layout: &Layout, obs: &mut [f32]) {
     let start = layout.reference_offset();
-    if let Some(block) = obs.get_mut(start..start + REFERENCE_DIM) {
+    if let Some(block) = obs.get_mut(start..start + layout.reference_dim()) {
         block.fill(0.0);
     }
 }
@@ -642,7 +782,7 @@ pub fn apply_reference_mask(
     }
     let r0 = layout.reference_offset();
     let active = raw[r0 + REF_ACTIVE_IN_BLOCK];
-    for x in &mut normalised[r0..r0 + REFERENCE_DIM] {
+    for x in &mut normalised[r0..r0 + layout.reference_dim()] {
         *x *= active;
     }
     Ok(())
@@ -804,7 +944,117 @@ mod tests {
                 [1.0, 2.1, 0.0],
                 [1.0, 1.9, 0.0],
             ],
+            q_rad: pose::DEFAULT_STANDING.q_rad,
+            dq_rad_s: [0.0; NUM_JOINTS],
         }
+    }
+
+    #[test]
+    fn the_rich_layout_extends_the_reference_block_and_has_its_own_version_and_descriptor() {
+        for task in Task::ALL {
+            let m = Layout::new(task);
+            let r = Layout::with_reference(task, ReferenceBlock::Rich);
+            let total: usize = r.fields().map(|(_, f)| f.size).sum();
+            assert_eq!(total, r.obs_dim());
+            assert_eq!(r.obs_dim(), m.obs_dim() + 64);
+            assert!(r.obs_dim() <= MAX_OBS_DIM);
+            assert_eq!(r.reference_offset(), m.reference_offset());
+            assert_eq!(r.field("ref_active"), m.field("ref_active"));
+            assert_eq!(
+                r.field("ref_q_minus_default_rad"),
+                Some((m.obs_dim(), NUM_JOINTS))
+            );
+            assert!(r.descriptor().starts_with("tracc-obs/3;"));
+            assert!(m.descriptor().starts_with("tracc-obs/2;"));
+            assert!(
+                r.descriptor()
+                    .starts_with(&m.descriptor().replacen("/2;", "/3;", 1))
+            );
+        }
+        for b in [ReferenceBlock::Method, ReferenceBlock::Rich] {
+            assert_eq!(ReferenceBlock::of_version(b.version()), Some(b));
+            assert_eq!(ReferenceBlock::of_dim(b.dim()), Some(b));
+        }
+        assert_eq!(ReferenceBlock::of_version(4), None);
+        assert_eq!(ReferenceBlock::of_dim(19), None);
+    }
+
+    #[test]
+    fn the_rich_block_writes_the_reference_joints_and_relative_root_and_masks_at_tau() {
+        let mut reference = robot();
+        reference.q_rad[3] += 0.25;
+        reference.dq_rad_s[7] = -1.5;
+        // The reference pelvis turned 90° about z.
+        let s2 = core::f64::consts::FRAC_1_SQRT_2;
+        reference.root_quat_wxyz = [s2, 0.0, 0.0, s2];
+        let q = [1.0, 0.0, 0.0, 0.0];
+        let mut block = [7.0f32; RICH_REFERENCE_DIM];
+        let before = ReferenceClock {
+            t_s: 1.0,
+            tau_s: 2.0,
+            duration_s: 4.0,
+        };
+        write_reference(
+            ReferenceBlock::Rich,
+            &before,
+            &reference,
+            &q,
+            &robot(),
+            &mut block,
+        )
+        .unwrap();
+        let j0 = REFERENCE_DIM;
+        assert!((block[j0 + 3] - 0.25).abs() < 1e-6);
+        assert!(
+            block[j0..j0 + NUM_JOINTS]
+                .iter()
+                .enumerate()
+                .all(|(i, &v)| i == 3 || v == 0.0)
+        );
+        assert_eq!(block[j0 + NUM_JOINTS + 7], -1.5);
+        let r6 = &block[j0 + 2 * NUM_JOINTS..];
+        // Columns of Rz(90°): x → y, y → −x.
+        let want = [0.0, 1.0, 0.0, -1.0, 0.0, 0.0];
+        for k in 0..6 {
+            assert!((r6[k] - want[k]).abs() < 1e-6, "{r6:?}");
+        }
+        let mut short = [0f32; REFERENCE_DIM];
+        write_reference(
+            ReferenceBlock::Method,
+            &before,
+            &reference,
+            &q,
+            &robot(),
+            &mut short,
+        )
+        .unwrap();
+        assert_eq!(&block[..REFERENCE_DIM], &short[..]);
+        let after = ReferenceClock { t_s: 2.0, ..before };
+        write_reference(
+            ReferenceBlock::Rich,
+            &after,
+            &reference,
+            &q,
+            &robot(),
+            &mut block,
+        )
+        .unwrap();
+        assert!(block.iter().all(|&x| x == 0.0));
+        reference.dq_rad_s[0] = f64::NAN;
+        assert_eq!(
+            write_reference(
+                ReferenceBlock::Rich,
+                &before,
+                &reference,
+                &q,
+                &robot(),
+                &mut block
+            ),
+            Err(ContractError::NonFinite {
+                field: "ref_dq_rad_s",
+                index: 0
+            })
+        );
     }
 
     #[test]
@@ -862,15 +1112,39 @@ mod tests {
             tau_s: 2.0,
             duration_s: 4.0,
         };
-        write_reference(&before, &reference, &q, &robot(), &mut block).unwrap();
+        write_reference(
+            ReferenceBlock::Method,
+            &before,
+            &reference,
+            &q,
+            &robot(),
+            &mut block,
+        )
+        .unwrap();
         assert_eq!(&block[..4], &[1.0, 0.25, 2.0, 0.1f64 as f32]);
         assert!(block[6..].iter().all(|&x| x == 0.0));
         for t_s in [2.0, 3.5] {
             let after = ReferenceClock { t_s, ..before };
-            write_reference(&after, &reference, &q, &robot(), &mut block).unwrap();
+            write_reference(
+                ReferenceBlock::Method,
+                &after,
+                &reference,
+                &q,
+                &robot(),
+                &mut block,
+            )
+            .unwrap();
             assert!(block.iter().all(|&x| x == 0.0), "t = {t_s}");
         }
-        let e = write_reference(&before, &reference, &q, &robot(), &mut block[1..]).unwrap_err();
+        let e = write_reference(
+            ReferenceBlock::Method,
+            &before,
+            &reference,
+            &q,
+            &robot(),
+            &mut block[1..],
+        )
+        .unwrap_err();
         assert_eq!(
             e,
             ContractError::Length {

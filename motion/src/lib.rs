@@ -107,6 +107,8 @@ impl RefFrame {
             root_in_world_m: self.pelvis_in_world_m,
             root_quat_wxyz: self.pelvis_quat_wxyz,
             hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
+            q_rad: self.q_rad,
+            dq_rad_s: self.dq_rad_s,
         }
     }
 }

@@ -8,7 +8,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-use g1_model::contract::{LAYOUT_VERSION, Layout};
+use g1_model::contract::{LAYOUT_VERSION, Layout, RICH_LAYOUT_VERSION};
 use safetensors::tensor::{Dtype, TensorView};
 
 use crate::config::PolicyConfig;
@@ -101,7 +101,7 @@ impl Checkpoint {
 
     /// The observation layout this checkpoint was built for.
     pub fn layout(&self) -> std::result::Result<Layout, String> {
-        Ok(Layout::new(self.config.task()?))
+        self.config.layout()
     }
 
     /// The normaliser as the exported graph and the `tch` forward pass both use it, in f32:
@@ -184,7 +184,7 @@ impl Checkpoint {
             serde_json::to_string(&self.config).map_err(|e| err("tracc.config", e.to_string()))?,
         );
         let layout = self.layout().map_err(|e| err("tracc.config.task", e))?;
-        meta.insert("tracc.layout_version".into(), LAYOUT_VERSION.to_string());
+        meta.insert("tracc.layout_version".into(), layout.version().to_string());
         meta.insert("tracc.layout".into(), layout.descriptor());
         if let Some(w) = self.ponr_window_s {
             meta.insert("tracc.ponr_window_s".into(), format!("{},{}", w.0, w.1));
@@ -242,16 +242,27 @@ impl Checkpoint {
         let version: u32 = get("tracc.layout_version")?
             .parse()
             .map_err(|e| err("tracc.layout_version", format!("{e}")))?;
-        if version != LAYOUT_VERSION {
+        if version != LAYOUT_VERSION && version != RICH_LAYOUT_VERSION {
             return Err(err(
                 "tracc.layout_version",
-                format!("is {version}, this build reads layout version {LAYOUT_VERSION}"),
+                format!(
+                    "is {version}, this build reads layout versions {LAYOUT_VERSION} and {RICH_LAYOUT_VERSION}"
+                ),
             ));
         }
         let config: PolicyConfig = serde_json::from_str(get("tracc.config")?)
             .map_err(|e| err("tracc.config", e.to_string()))?;
         config.validate().map_err(|e| err("tracc.config", e))?;
-        let layout = Layout::new(config.task().map_err(|e| err("tracc.config.task", e))?);
+        let layout = config.layout().map_err(|e| err("tracc.config", e))?;
+        if version != layout.version() {
+            return Err(err(
+                "tracc.layout_version",
+                format!(
+                    "is {version}, the network's reference block is layout version {}",
+                    layout.version()
+                ),
+            ));
+        }
         if get("tracc.layout")? != &layout.descriptor() {
             return Err(err(
                 "tracc.layout",

@@ -15,8 +15,20 @@ use serde::{Deserialize, Serialize};
 /// Critic: a separate ELU MLP (`critic_hidden`) on the whole normalised observation. Kept
 /// separate so value regression cannot disturb the actor's features (PPO with shared trunks
 /// needs a tuned value-loss weight), and cheap enough that it never dominates an update.
+///
+/// [`Arch::Mlp`] replaces the actor by an ELU MLP on the whole normalised observation
+/// (`head_hidden` its hidden widths; the token fields unused): the network of the public G1
+/// trackers (512-256-128), for small budgets. `critic_extra_dim` > 0 makes the critic
+/// asymmetric: it also reads that many privileged values the environment writes beside the
+/// observation (never exported; the actor alone goes into the ONNX file).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicyConfig {
+    /// The actor's architecture (older files: the transformer).
+    #[serde(default)]
+    pub arch: Arch,
+    /// Privileged inputs of the critic beyond the observation (older files: none).
+    #[serde(default)]
+    pub critic_extra_dim: usize,
     /// Task name (selects the task block).
     pub task: String,
     /// Proprioception block size.
@@ -51,12 +63,39 @@ pub struct PolicyConfig {
     pub ln_eps: f64,
 }
 
+/// The actor's architecture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Arch {
+    /// The method's tokenised transformer.
+    #[default]
+    Transformer,
+    /// An ELU MLP over the whole observation.
+    Mlp,
+}
+
 impl PolicyConfig {
+    /// The trackers' small-budget network for a task: an ELU MLP actor 512-256-128 and an
+    /// ELU MLP critic of the same widths that also reads `critic_extra_dim` privileged values.
+    pub fn mlp(task: Task, critic_extra_dim: usize) -> PolicyConfig {
+        PolicyConfig {
+            arch: Arch::Mlp,
+            critic_extra_dim,
+            head_hidden: vec![512, 256, 128],
+            critic_hidden: vec![512, 256, 128],
+            // The trackers' initial action std of 1.0.
+            init_log_std: 0.0,
+            ..PolicyConfig::paper(task)
+        }
+    }
+
     /// The method's network for a task: 64-d tokens, 4 layers, 2 heads, 512 feed-forward,
     /// a [1024, 512] head.
     pub fn paper(task: Task) -> PolicyConfig {
         let layout = Layout::new(task);
         PolicyConfig {
+            arch: Arch::Transformer,
+            critic_extra_dim: 0,
             task: task.name().into(),
             proprio_dim: contract::PROPRIO_DIM,
             task_dim: layout.task_dim(),
@@ -88,14 +127,28 @@ impl PolicyConfig {
             .map_err(|_| format!("unknown task `{}`", self.task))
     }
 
+    /// The observation layout the network reads: its task, and the reference block its
+    /// `reference_dim` names ([`contract::ReferenceBlock::of_dim`]).
+    pub fn layout(&self) -> Result<Layout, String> {
+        let task = self.task()?;
+        let block = contract::ReferenceBlock::of_dim(self.reference_dim).ok_or_else(|| {
+            format!(
+                "reference_dim is {}, a reference block has {} (the method's) or {} (rich)",
+                self.reference_dim,
+                contract::REFERENCE_DIM,
+                contract::RICH_REFERENCE_DIM
+            )
+        })?;
+        Ok(Layout::with_reference(task, block))
+    }
+
     /// Check the configuration is internally consistent and matches the contract's layout.
     pub fn validate(&self) -> Result<(), String> {
-        let task = self.task()?;
-        let layout = Layout::new(task);
+        let layout = self.layout()?;
+        let task = layout.task;
         let want = [
             ("proprio_dim", self.proprio_dim, contract::PROPRIO_DIM),
             ("task_dim", self.task_dim, layout.task_dim()),
-            ("reference_dim", self.reference_dim, contract::REFERENCE_DIM),
             ("action_dim", self.action_dim, contract::ACTION_DIM),
         ];
         for (name, got, expected) in want {
@@ -104,6 +157,12 @@ impl PolicyConfig {
                     "{name} is {got}, the {task} layout needs {expected}"
                 ));
             }
+        }
+        if self.head_hidden.is_empty() || self.critic_hidden.is_empty() {
+            return Err("head_hidden and critic_hidden must be non-empty".into());
+        }
+        if self.arch == Arch::Mlp {
+            return Ok(());
         }
         if self.heads == 0 || !self.token_dim.is_multiple_of(self.heads) {
             return Err(format!(
@@ -135,6 +194,17 @@ impl PolicyConfig {
             v.push((format!("{name}.weight"), vec![out, inp]));
             v.push((format!("{name}.bias"), vec![out]));
         };
+        if self.arch == Arch::Mlp {
+            let mut prev = self.obs_dim();
+            for (k, &h) in self.head_hidden.iter().enumerate() {
+                linear(&mut v, format!("actor.mlp.l{k}"), prev, h);
+                prev = h;
+            }
+            linear(&mut v, "actor.mlp.out".into(), prev, self.action_dim);
+            v.push(("actor.log_std".into(), vec![self.action_dim]));
+            self.critic_params(&mut v);
+            return v;
+        }
         let t = self.token_dim;
         for (block, dim) in TOKEN_BLOCKS.iter().zip(self.block_dims()) {
             linear(
@@ -172,18 +242,38 @@ impl PolicyConfig {
         }
         linear(&mut v, "actor.head.out".into(), prev, self.action_dim);
         v.push(("actor.log_std".into(), vec![self.action_dim]));
-        let mut prev = self.obs_dim();
+        self.critic_params(&mut v);
+        v
+    }
+
+    /// The critic's parameters: an ELU MLP on the observation and the privileged block.
+    fn critic_params(&self, v: &mut Vec<(String, Vec<usize>)>) {
+        let mut prev = self.obs_dim() + self.critic_extra_dim;
         for (k, &h) in self.critic_hidden.iter().enumerate() {
-            linear(&mut v, format!("critic.l{k}"), prev, h);
+            v.push((format!("critic.l{k}.weight"), vec![h, prev]));
+            v.push((format!("critic.l{k}.bias"), vec![h]));
             prev = h;
         }
-        linear(&mut v, "critic.out".into(), prev, 1);
-        v
+        v.push(("critic.out.weight".into(), vec![1, prev]));
+        v.push(("critic.out.bias".into(), vec![1]));
     }
 
     /// Multiply-accumulate count of one actor forward pass (batch 1), for the benchmark's
     /// arithmetic lower bound (FLOPs = 2 × MACs; LayerNorm/softmax/activations excluded).
     pub fn actor_macs(&self) -> u64 {
+        if self.arch == Arch::Mlp {
+            let mut prev = self.obs_dim() as u64;
+            let mut macs = 0;
+            for &w in self
+                .head_hidden
+                .iter()
+                .chain(std::iter::once(&self.action_dim))
+            {
+                macs += prev * w as u64;
+                prev = w as u64;
+            }
+            return macs;
+        }
         let t = self.token_dim as u64;
         let h = self.encoder_hidden as u64;
         let enc: u64 = self

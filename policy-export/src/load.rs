@@ -107,7 +107,7 @@ unsafe fn f32_value(
 pub struct OnnxPolicy {
     session: Session,
     meta: PolicyMetadata,
-    task: g1_model::task::Task,
+    layout: g1_model::contract::Layout,
     options: SessionOptions,
     input: Box<[f32]>,
     output: Box<[f32]>,
@@ -128,7 +128,7 @@ impl std::fmt::Debug for OnnxPolicy {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("OnnxPolicy")
             .field("path", &self.path)
-            .field("task", &self.task)
+            .field("layout", &self.layout)
             .field("options", &self.options)
             .finish()
     }
@@ -205,7 +205,7 @@ impl OnnxPolicy {
                 source,
             })?;
         drop(md);
-        let task = meta.check().map_err(|source| Error::Metadata {
+        let layout = meta.check().map_err(|source| Error::Metadata {
             path: name.into(),
             source,
         })?;
@@ -253,7 +253,7 @@ impl OnnxPolicy {
 
         let mut p = OnnxPolicy {
             meta,
-            task,
+            layout,
             options,
             input: vec![0.0; want_in[1] as usize].into_boxed_slice(),
             output: vec![0.0; want_out[1] as usize].into_boxed_slice(),
@@ -305,7 +305,12 @@ impl OnnxPolicy {
     }
     /// The task the policy was trained for.
     pub fn task(&self) -> g1_model::task::Task {
-        self.task
+        self.layout.task
+    }
+    /// The observation layout the policy reads (its task and reference block), from its
+    /// checked metadata: what the runtime builds each observation by.
+    pub fn layout(&self) -> g1_model::contract::Layout {
+        self.layout
     }
     /// The session options in use.
     pub fn options(&self) -> SessionOptions {

@@ -6,7 +6,9 @@
 //! the policy was trained under (the runtime applies it), the PoNR window and τ* when known. Numbers are written with Rust's shortest round-trip formatting, so the
 //! check compares them exactly.
 
-use g1_model::contract::{ACTION_DIM, LAYOUT_VERSION, Layout, TiltRule};
+use g1_model::contract::{
+    ACTION_DIM, LAYOUT_VERSION, Layout, RICH_LAYOUT_VERSION, ReferenceBlock, TiltRule,
+};
 use g1_model::task::Task;
 use g1_model::{CONTROL_DT_S, JOINTS, NUM_JOINTS, pose};
 
@@ -103,16 +105,25 @@ fn list(xs: &[f64]) -> String {
 }
 
 impl PolicyMetadata {
-    /// The metadata this build writes for a task.
+    /// The metadata this build writes for a task (the method's reference block).
     pub fn for_task(
         task: Task,
         ponr_window_s: Option<(f64, f64)>,
         tau_star_s: Option<f64>,
     ) -> PolicyMetadata {
-        let layout = Layout::new(task);
+        Self::for_layout(Layout::new(task), ponr_window_s, tau_star_s)
+    }
+
+    /// The metadata this build writes for a layout.
+    pub fn for_layout(
+        layout: Layout,
+        ponr_window_s: Option<(f64, f64)>,
+        tau_star_s: Option<f64>,
+    ) -> PolicyMetadata {
+        let task = layout.task;
         PolicyMetadata {
             format: FORMAT.into(),
-            layout_version: LAYOUT_VERSION,
+            layout_version: layout.version(),
             layout: layout.descriptor(),
             task: task.name().into(),
             joint_names: JOINTS.iter().map(|j| j.name.to_string()).collect(),
@@ -264,7 +275,7 @@ impl PolicyMetadata {
 
     /// Check against `g1-model` and the contract of this build. The order of checks puts the
     /// most fundamental difference first (format, layout version, joints, …).
-    pub fn check(&self) -> Result<Task, MetaError> {
+    pub fn check(&self) -> Result<Layout, MetaError> {
         let mismatch = |key: &str, found: String, expected: String| MetaError::Mismatch {
             key: key.into(),
             found,
@@ -273,13 +284,13 @@ impl PolicyMetadata {
         if self.format != FORMAT {
             return Err(mismatch("format", self.format.clone(), FORMAT.into()));
         }
-        if self.layout_version != LAYOUT_VERSION {
+        let Some(block) = ReferenceBlock::of_version(self.layout_version) else {
             return Err(mismatch(
                 "observation layout version",
                 self.layout_version.to_string(),
-                LAYOUT_VERSION.to_string(),
+                format!("{LAYOUT_VERSION} or {RICH_LAYOUT_VERSION}"),
             ));
-        }
+        };
         let task: Task = self.task.parse().map_err(|_| MetaError::Malformed {
             key: "tracc.task".into(),
             value: self.task.clone(),
@@ -299,7 +310,11 @@ impl PolicyMetadata {
         let expected = PolicyMetadata {
             tilt_rule: self.tilt_rule,
             needs: self.needs.clone(),
-            ..PolicyMetadata::for_task(task, self.ponr_window_s, self.tau_star_s)
+            ..PolicyMetadata::for_layout(
+                Layout::with_reference(task, block),
+                self.ponr_window_s,
+                self.tau_star_s,
+            )
         };
         if self.layout != expected.layout {
             let first = self
@@ -365,7 +380,7 @@ impl PolicyMetadata {
                 expected.action_dim.to_string(),
             ));
         }
-        Ok(task)
+        Ok(Layout::with_reference(task, block))
     }
 }
 
@@ -382,7 +397,7 @@ mod tests {
         })
         .expect("parses");
         assert_eq!(back, m);
-        assert_eq!(back.check(), Ok(Task::Handstand));
+        assert_eq!(back.check(), Ok(Layout::new(Task::Handstand)));
         assert_eq!(
             back.tilt_rule,
             TiltRule::FollowReference,
@@ -452,7 +467,7 @@ mod tests {
         let e = m.check().unwrap_err().to_string();
         assert!(e.contains("28 joints") && e.contains("29 joints"), "{e}");
         let mut m = PolicyMetadata::for_task(Task::Football, None, None);
-        m.layout_version = LAYOUT_VERSION + 1;
+        m.layout_version = RICH_LAYOUT_VERSION + 1;
         assert!(
             m.check()
                 .unwrap_err()

@@ -309,6 +309,18 @@ pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
 
     // Normaliser and mask.
     let blocks = g.input_blocks()?;
+    if c.arch == crate::config::Arch::Mlp {
+        let refs: Vec<&str> = blocks.iter().map(String::as_str).collect();
+        let mut y = g.node("Concat", &refs, vec![attr_int("axis", 1)]);
+        let mut prev = d;
+        for (k, &w) in c.head_hidden.iter().enumerate() {
+            y = g.gemm(&y, &format!("actor.mlp.l{k}"), prev, w)?;
+            y = g.elu(&y);
+            prev = w;
+        }
+        let y = g.gemm(&y, "actor.mlp.out", prev, c.action_dim)?;
+        return Ok(g.finish(&y, d, c.action_dim, meta));
+    }
     let mut tokens = Vec::new();
     for ((block, dim), part) in TOKEN_BLOCKS.iter().zip(c.block_dims()).zip(&blocks) {
         let h = g.gemm(
@@ -387,19 +399,26 @@ pub fn build(ckpt: &Checkpoint, meta: &PolicyMetadata) -> Result<ModelProto> {
         prev = w;
     }
     let y = g.gemm(&y, "actor.head.out", prev, c.action_dim)?;
-    // The last node's output is the graph output.
-    if let Some(last) = g.g.node.last_mut() {
-        for o in &mut last.output {
-            if *o == y {
-                *o = OUTPUT_NAME.into();
+    Ok(g.finish(&y, d, c.action_dim, meta))
+}
+
+impl Graph<'_> {
+    /// Name the last node's output `y` the graph output, declare the input and output, and
+    /// wrap the graph in a model with the metadata.
+    fn finish(mut self, y: &str, d: usize, actions: usize, meta: &PolicyMetadata) -> ModelProto {
+        if let Some(last) = self.g.node.last_mut() {
+            for o in &mut last.output {
+                if *o == y {
+                    *o = OUTPUT_NAME.into();
+                }
             }
         }
+        self.g.input.push(value_info(INPUT_NAME, &[1, d as i64]));
+        self.g
+            .output
+            .push(value_info(OUTPUT_NAME, &[1, actions as i64]));
+        model(self.g, "tracc policy-export", meta.to_onnx_props())
     }
-    g.g.input.push(value_info(INPUT_NAME, &[1, d as i64]));
-    g.g.output
-        .push(value_info(OUTPUT_NAME, &[1, c.action_dim as i64]));
-
-    Ok(model(g.g, "tracc policy-export", meta.to_onnx_props()))
 }
 
 /// Serialise a model.
@@ -411,8 +430,8 @@ pub fn to_bytes(model: &ModelProto) -> Result<Vec<u8>> {
 
 /// Export a checkpoint to ONNX bytes with this build's metadata for its task.
 pub fn export(ckpt: &Checkpoint) -> Result<Vec<u8>> {
-    let task = ckpt.config.task().map_err(Error::Export)?;
-    let meta = PolicyMetadata::for_task(task, ckpt.ponr_window_s, ckpt.tau_star_s);
+    let layout = ckpt.config.layout().map_err(Error::Export)?;
+    let meta = PolicyMetadata::for_layout(layout, ckpt.ponr_window_s, ckpt.tau_star_s);
     to_bytes(&build(ckpt, &meta)?)
 }
 

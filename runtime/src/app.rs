@@ -183,6 +183,8 @@ pub fn reference_targets(
                 root_in_world_m: b[0],
                 root_quat_wxyz: r.frames[k].pelvis_quat_wxyz,
                 hands_feet_in_world_m: [b[2], b[3], b[4], b[5]],
+                q_rad: r.frames[k].q_rad,
+                dq_rad_s: r.frames[k].dq_rad_s,
             }
         }
         // As the trainer samples it: interpolated, the targets from the shared `RefFrame::targets`.
@@ -191,14 +193,17 @@ pub fn reference_targets(
 }
 
 /// The controller settings of a run: the task, τ, the reference's duration (for the phase)
-/// and the policy file's tilt rule.
+/// and the policy file's tilt rule and observation layout.
 pub fn controller_config(
     task: Task,
     tau_s: f64,
     reference: Option<&motion::Reference>,
-    tilt_rule: TiltRule,
+    policy: &policy_export::PolicyMetadata,
 ) -> ControllerConfig {
     let mut cfg = ControllerConfig::new(task, tau_s);
+    cfg.reference_block =
+        g1_model::contract::ReferenceBlock::of_version(policy.layout_version).unwrap_or_default();
+    let tilt_rule = policy.tilt_rule;
     if let Some(r) = reference {
         cfg.reference_duration_s = r.duration_s().max(CONTROL_DT_S);
     }
@@ -841,13 +846,12 @@ pub fn run_on(opts: &RunOptions, link: &mut dyn RobotLink, start: Start) -> Resu
     )?;
     let file = File::create(&opts.log).with_context(|| format!("create {}", opts.log.display()))?;
     let mut log = LogWriter::new(file, &meta)?;
-    let tilt_rule = policy.metadata().tilt_rule;
     let sampling = ReferenceSampling::Interpolated;
     let mut ctl = Controller::new(controller_config(
         opts.task,
         tau_s,
         reference.as_ref(),
-        tilt_rule,
+        policy.metadata(),
     ));
     let mut task_block = [0f32; g1_model::contract::MAX_TASK_DIM];
     let task_block = &mut task_block[..ctl.layout().task_dim()];
@@ -935,7 +939,7 @@ pub fn run_on(opts: &RunOptions, link: &mut dyn RobotLink, start: Start) -> Resu
         ticks: k,
         tau_s,
         tau_source,
-        tilt_rule,
+        tilt_rule: policy.metadata().tilt_rule,
         start,
         damping,
         records,
@@ -1032,7 +1036,7 @@ pub fn replay_report(
         task,
         meta.tau_s,
         reference.as_ref(),
-        policy.metadata().tilt_rule,
+        policy.metadata(),
     ));
     let layout = *ctl.layout();
     let mut rec = TickRecord::default();

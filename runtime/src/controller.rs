@@ -8,7 +8,8 @@
 //! Time is the tick count × the control period (an injected clock: no wall time is read).
 
 use g1_model::contract::{
-    self, ACTION_DIM, Layout, MAX_OBS_DIM, Proprio, ReferenceClock, ReferenceTargets, TiltRule,
+    self, ACTION_DIM, Layout, MAX_OBS_DIM, Proprio, ReferenceBlock, ReferenceClock,
+    ReferenceTargets, TiltRule,
 };
 use g1_model::kinematics::{Frame, hands_feet};
 use g1_model::task::Task;
@@ -48,6 +49,8 @@ pub struct ControllerConfig {
     pub velocity_limit_factor: f32,
     /// kd of the damping mode, N·m·s/rad (Unitree's damping command uses 8).
     pub damping_kd: f32,
+    /// The observation's reference block: the policy file's (its layout version).
+    pub reference_block: ReferenceBlock,
 }
 
 impl ControllerConfig {
@@ -62,6 +65,7 @@ impl ControllerConfig {
             tilt_rule: TiltRule::for_task(task),
             velocity_limit_factor: 1.5,
             damping_kd: 8.0,
+            reference_block: ReferenceBlock::Method,
         }
     }
 }
@@ -92,6 +96,8 @@ impl StandingReference {
                 root_in_world_m: root,
                 root_quat_wxyz: upright,
                 hands_feet_in_world_m: hands_feet(&frame, &pose::DEFAULT_STANDING.q_rad),
+                q_rad: pose::DEFAULT_STANDING.q_rad,
+                dq_rad_s: [0.0; NUM_JOINTS],
             },
         }
     }
@@ -119,7 +125,7 @@ impl Controller {
     /// A controller that has not seen a state yet.
     pub fn new(cfg: ControllerConfig) -> Controller {
         Controller {
-            layout: Layout::new(cfg.task),
+            layout: Layout::with_reference(cfg.task, cfg.reference_block),
             obs: [0.0; MAX_OBS_DIM],
             prev_action: [0.0; ACTION_DIM],
             last_command: LowCommand::damping(0, cfg.damping_kd),
@@ -324,6 +330,8 @@ impl Controller {
                 },
                 &q,
             ),
+            q_rad: q,
+            dq_rad_s: p.dq_rad_s,
         };
         contract::write_observation(&l, &p, task_obs, &clock, &targets, &robot, obs).map_err(
             |(block, _)| match block {

@@ -138,6 +138,8 @@ impl Anchor {
             root_in_world_m: self.point(&t.root_in_world_m),
             root_quat_wxyz: quat_mul(&yaw, &t.root_quat_wxyz),
             hands_feet_in_world_m: t.hands_feet_in_world_m.map(|p| self.point(&p)),
+            q_rad: t.q_rad,
+            dq_rad_s: t.dq_rad_s,
         }
     }
 }
@@ -779,6 +781,8 @@ mod tests {
             root_in_world_m: [1.0, 2.0, 0.8],
             root_quat_wxyz: from_q,
             hands_feet_in_world_m: [[1.0, 3.0, 0.0]; 4],
+            q_rad: [0.0; g1_model::NUM_JOINTS],
+            dq_rad_s: [0.0; g1_model::NUM_JOINTS],
         });
         assert!(contract::heading_rad(&t.root_quat_wxyz).abs() < 1e-12);
         assert!((t.hands_feet_in_world_m[2][0] + 2.0).abs() < 1e-12);

@@ -195,12 +195,7 @@ pub fn run(opts: &DeployOptions) -> Result<DeploySummary> {
     });
     let mut sup = Supervisor::new(
         opts.deploy,
-        controller_config(
-            opts.task,
-            tau_s,
-            reference.as_ref(),
-            policy.metadata().tilt_rule,
-        ),
+        controller_config(opts.task, tau_s, reference.as_ref(), policy.metadata()),
         origin,
     );
     let bits = Arc::new(AtomicU8::new(0));
@@ -379,7 +374,7 @@ pub fn replay_report(
     });
     let mut sup = Supervisor::new(
         DeployConfig::default(),
-        controller_config(task, tau_s, reference, policy.metadata().tilt_rule),
+        controller_config(task, tau_s, reference, policy.metadata()),
         origin,
     );
     let dim = sup.controller().layout().task_dim();

@@ -15,10 +15,41 @@ use trainer::policy::Policy;
 const TASK: Task = Task::Football;
 const TOL: f32 = 1e-5;
 
+/// The kinds of policy file tested: the method's transformer with the method's reference
+/// block, the trackers' MLP with it, and the MLP with the richer reference block.
+fn variants() -> Vec<(&'static str, PolicyConfig)> {
+    let mlp = PolicyConfig::mlp(TASK, 0);
+    vec![
+        ("transformer", PolicyConfig::paper(TASK)),
+        ("mlp", mlp.clone()),
+        (
+            "mlp+rich-reference",
+            PolicyConfig {
+                reference_dim: contract::RICH_REFERENCE_DIM,
+                ..mlp
+            },
+        ),
+    ]
+}
+
+fn layout_of(cfg: &PolicyConfig) -> Layout {
+    cfg.layout().expect("layout")
+}
+
 /// A freshly initialised paper-size policy with a non-trivial normaliser (so the baked
 /// normaliser is exercised, clipping included).
 fn fresh_policy(seed: i64) -> Policy {
-    let mut p = Policy::new(PolicyConfig::paper(TASK), seed).expect("policy");
+    fresh_policy_of(PolicyConfig::paper(TASK), seed)
+}
+
+/// As [`fresh_policy`] for any configuration.
+fn fresh_policy_of(cfg: PolicyConfig, seed: i64) -> Policy {
+    let out_layer = if cfg.arch == policy_export::config::Arch::Mlp {
+        "actor.mlp.out.weight"
+    } else {
+        "actor.head.out.weight"
+    };
+    let mut p = Policy::new(cfg, seed).expect("policy");
     let mut rng = world_rng(seed as u64, 0);
     for k in 0..p.norm.mean.len() {
         p.norm.mean[k] = rng.random_range(-0.5..0.5);
@@ -28,7 +59,7 @@ fn fresh_policy(seed: i64) -> Policy {
     p.refresh_norm();
     // Undo the small PPO initialisation of the last layer so actions are O(1), as after training.
     let vars = p.vs.variables();
-    let w = vars.get("actor.head.out.weight").expect("head weight");
+    let w = vars.get(out_layer).expect("head weight");
     tch::no_grad(|| w.shallow_clone().f_mul_scalar_(100.0))
         .map(drop)
         .expect("scale");
@@ -47,12 +78,17 @@ fn random_observations(n: usize, dim: usize, seed: u64) -> Vec<f32> {
 /// reference that drifts from the robot and a release time τ that is passed in about half of
 /// them (masked reference blocks).
 fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
+    realistic_observations_of(Layout::new(TASK), n, seed)
+}
+
+/// As [`realistic_observations`] for a layout (the richer block's reference joints are the
+/// robot's, perturbed, and its root turned a little).
+fn realistic_observations_of(layout: Layout, n: usize, seed: u64) -> Vec<f32> {
     let scene = Scene::default_for(TASK);
     let sim = G1Sim::from_scene(&scene, &RobotOptions::default()).expect("scene");
     let model = sim.model().clone();
     let sites = [LEFT_PALM, RIGHT_PALM, LEFT_FOOT, RIGHT_FOOT]
         .map(|s| model.site_id(s.name).expect("site"));
-    let layout = Layout::new(TASK);
     let mut rng = world_rng(seed, 2);
     let state = RobotState::at_rest(&DEFAULT_STANDING);
     let mut world = sim.world(&state).expect("world");
@@ -86,12 +122,23 @@ fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
             root_in_world_m: s.pelvis_in_world_m,
             root_quat_wxyz: s.pelvis_quat_wxyz,
             hands_feet_in_world_m: ee,
+            q_rad: s.q_rad,
+            dq_rad_s: s.dq_rad_s,
         };
         let mut reference = robot;
         reference.root_in_world_m[0] += rng.random_range(-0.2..0.2);
         for p in &mut reference.hands_feet_in_world_m {
             p[2] += rng.random_range(-0.1..0.1);
         }
+        for (q, dq) in reference.q_rad.iter_mut().zip(&mut reference.dq_rad_s) {
+            *q += rng.random_range(-0.3..0.3);
+            *dq += rng.random_range(-2.0..2.0);
+        }
+        let yaw: f64 = rng.random_range(-0.5..0.5);
+        reference.root_quat_wxyz = g1_model::kinematics::quat_mul(
+            &[(0.5 * yaw).cos(), 0.0, 0.0, (0.5 * yaw).sin()],
+            &s.pelvis_quat_wxyz,
+        );
         let clock = ReferenceClock {
             t_s: rng.random_range(0.0..4.0),
             tau_s: rng.random_range(1.0..3.0),
@@ -99,6 +146,7 @@ fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
         };
         let r0 = layout.reference_offset();
         contract::write_reference(
+            layout.reference,
             &clock,
             &reference,
             &s.pelvis_quat_wxyz,
@@ -114,8 +162,7 @@ fn realistic_observations(n: usize, seed: u64) -> Vec<f32> {
 /// The same observations with the clock set around a PoNR window's edges: for each row,
 /// t = τmin − one control period, τmin, τmax − one period and τmax, with τ = τmin and τmax
 /// (rows at t ≥ τ are masked).
-fn window_edge_observations(base: &[f32], window: (f64, f64)) -> Vec<f32> {
-    let layout = Layout::new(TASK);
+fn window_edge_observations(layout: Layout, base: &[f32], window: (f64, f64)) -> Vec<f32> {
     let d = layout.obs_dim();
     let r0 = layout.reference_offset();
     let dt = g1_model::CONTROL_DT_S;
@@ -133,15 +180,19 @@ fn window_edge_observations(base: &[f32], window: (f64, f64)) -> Vec<f32> {
                     [0.0, 0.1, 0.0],
                     [0.0, -0.1, 0.0],
                 ],
+                q_rad: g1_model::pose::DEFAULT_STANDING.q_rad,
+                dq_rad_s: [0.0; NUM_JOINTS],
             };
             let mut reference = robot;
             reference.root_in_world_m[0] += 0.05 * (k % 5) as f64;
+            reference.q_rad[k % NUM_JOINTS] += 0.2;
             let clock = ReferenceClock {
                 t_s,
                 tau_s,
                 duration_s: 4.0,
             };
             contract::write_reference(
+                layout.reference,
                 &clock,
                 &reference,
                 &[1.0, 0.0, 0.0, 0.0],
@@ -155,7 +206,12 @@ fn window_edge_observations(base: &[f32], window: (f64, f64)) -> Vec<f32> {
     out
 }
 
-/// Largest |ONNX − tch| over all observations (rows of `obs`).
+/// Largest |ONNX − tch| over all observations (rows of `obs`), in units of the row's action
+/// scale where that exceeds 1: `|onnx − tch| / max(1, maxⱼ |tchⱼ|)`. A policy whose actions are
+/// of order 1 (a trained one's) is held to the absolute tolerance; the fresh 512-wide MLP on
+/// out-of-range random inputs gives action vectors reaching 54, where one f32 ulp is already
+/// 4e-6 and the two libraries' f32 summation orders differ by a few (measured: 2.1e-5 absolute,
+/// 4e-7 of the row's scale; 5e-6 absolute on realistic observations).
 fn max_parity_error(policy: &Policy, onnx: &mut OnnxPolicy, obs: &[f32]) -> f32 {
     let d = policy.config.obs_dim();
     let n = obs.len() / d;
@@ -166,8 +222,9 @@ fn max_parity_error(policy: &Policy, onnx: &mut OnnxPolicy, obs: &[f32]) -> f32 
     let mut worst = 0f32;
     for (row, expected) in obs.chunks_exact(d).zip(want.chunks_exact(NUM_JOINTS)) {
         onnx.infer(row, &mut action).expect("inference");
+        let scale = expected.iter().fold(1f32, |m, x| m.max(x.abs()));
         for (a, b) in action.iter().zip(expected) {
-            worst = worst.max((a - b).abs());
+            worst = worst.max((a - b).abs() / scale);
         }
     }
     worst
@@ -180,12 +237,18 @@ fn load_exported(policy: &Policy) -> OnnxPolicy {
 
 #[test]
 fn onnx_matches_tch_on_random_and_realistic_observations_fresh_weights() {
-    let policy = fresh_policy(11);
+    for (name, cfg) in variants() {
+        eprintln!("{name}:");
+        parity_on_random_and_realistic(fresh_policy_of(cfg, 11));
+    }
+}
+
+fn parity_on_random_and_realistic(policy: Policy) {
     let mut onnx = load_exported(&policy);
     let d = policy.config.obs_dim();
+    let layout = layout_of(&policy.config);
     let random = random_observations(1000, d, 5);
-    let realistic = realistic_observations(1000, 6);
-    let layout = Layout::new(TASK);
+    let realistic = realistic_observations_of(layout, 1000, 6);
     let masked = realistic
         .chunks_exact(d)
         .filter(|o| o[layout.reference_offset()..].iter().all(|&x| x == 0.0))
@@ -332,12 +395,23 @@ fn bad_policy_files_are_refused_with_a_clear_message() {
 
     // Another layout version.
     let mut meta = policy_export::PolicyMetadata::for_task(TASK, None, None);
-    meta.layout_version = contract::LAYOUT_VERSION + 1;
+    meta.layout_version = contract::RICH_LAYOUT_VERSION + 1;
+    let bytes = onnx::to_bytes(&onnx::build(&ckpt, &meta).expect("build")).expect("encode");
+    let e = refuse(&bytes, "v4.onnx");
+    assert!(
+        e.contains("v4.onnx")
+            && e.contains(
+                "observation layout version differs: file has 4, this build expects 2 or 3"
+            ),
+        "{e}"
+    );
+    // The richer block's version with the method block's descriptor: refused by the layout.
+    let mut meta = policy_export::PolicyMetadata::for_task(TASK, None, None);
+    meta.layout_version = contract::RICH_LAYOUT_VERSION;
     let bytes = onnx::to_bytes(&onnx::build(&ckpt, &meta).expect("build")).expect("encode");
     let e = refuse(&bytes, "v3.onnx");
     assert!(
-        e.contains("v3.onnx")
-            && e.contains("observation layout version differs: file has 3, this build expects 2"),
+        e.contains("v3.onnx") && e.contains("observation layout differs"),
         "{e}"
     );
 
@@ -402,12 +476,18 @@ fn masked(layout: &Layout, row: &[f32]) -> bool {
 
 #[test]
 fn a_masked_reference_block_reaches_the_network_as_exact_zeros_in_tch_and_onnx_runtime() {
-    let policy = fresh_policy(14);
+    for (name, cfg) in variants() {
+        eprintln!("{name}:");
+        masked_rows_are_exact_zeros(fresh_policy_of(cfg, 14));
+    }
+}
+
+fn masked_rows_are_exact_zeros(policy: Policy) {
     let ckpt = policy.to_checkpoint().expect("checkpoint");
-    let layout = Layout::new(TASK);
+    let layout = layout_of(&policy.config);
     let d = layout.obs_dim();
     let r0 = layout.reference_offset();
-    let obs = realistic_observations(300, 15);
+    let obs = realistic_observations_of(layout, 300, 15);
     let n = obs.len() / d;
     let x = Tensor::from_slice(&obs).view([n as i64, d as i64]);
     let tch_input = Vec::<f32>::try_from(tch::no_grad(|| policy.network_input(&x)).flatten(0, -1))
@@ -495,14 +575,20 @@ fn a_masked_reference_block_reaches_the_network_as_exact_zeros_in_tch_and_onnx_r
 
 #[test]
 fn onnx_matches_tch_at_the_edges_of_the_release_window() {
-    let policy = fresh_policy(16);
+    for (name, cfg) in variants() {
+        eprintln!("{name}:");
+        parity_at_the_window_edges(fresh_policy_of(cfg, 16));
+    }
+}
+
+fn parity_at_the_window_edges(policy: Policy) {
     let mut onnx = load_exported(&policy);
-    let layout = Layout::new(TASK);
-    let base = realistic_observations(64, 17);
+    let layout = layout_of(&policy.config);
+    let base = realistic_observations_of(layout, 64, 17);
     // The bundled football spec's window.
     let spec = task::TaskSpec::bundled(TASK).expect("spec");
     let window = (spec.ponr_window_s[0], spec.ponr_window_s[1]);
-    let obs = window_edge_observations(&base, window);
+    let obs = window_edge_observations(layout, &base, window);
     let d = layout.obs_dim();
     let masked_rows = obs.chunks_exact(d).filter(|r| masked(&layout, r)).count();
     assert_eq!(

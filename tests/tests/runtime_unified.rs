@@ -151,13 +151,43 @@ fn tau_comes_from_the_flag_then_tau_star_then_the_window_middle_else_an_error() 
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// The kinds of policy file the runtime runs: the method's transformer, the trackers' MLP, and
+/// the MLP reading the richer reference block (layout version 3).
+fn policy_kinds(task: Task, seed: i64) -> Vec<(&'static str, Policy)> {
+    let mlp = PolicyConfig {
+        head_hidden: vec![32, 16],
+        critic_hidden: vec![16],
+        ..PolicyConfig::mlp(task, 0)
+    };
+    let rich = PolicyConfig {
+        reference_dim: g1_model::contract::RICH_REFERENCE_DIM,
+        ..mlp.clone()
+    };
+    vec![
+        ("transformer", tiny_policy(task, seed, 1.0)),
+        ("mlp", Policy::new(mlp, seed).expect("mlp")),
+        ("mlp+rich-reference", Policy::new(rich, seed).expect("rich")),
+    ]
+}
+
 #[test]
 fn a_sim_run_masks_the_reference_online_from_tau_and_replays_bit_exactly() {
-    let d = dir("mask");
-    let (_, reference) = crouch(&d);
+    for (kind, p) in policy_kinds(TASK, 2) {
+        eprintln!("{kind}:");
+        masks_online_and_replays(kind, &p);
+    }
+}
+
+fn masks_online_and_replays(kind: &str, p: &Policy) {
+    let d = dir(&format!("mask-{kind}"));
+    let (reference_m, reference) = crouch(&d);
     let policy = d.join("p.onnx");
     // τ from the file: 0.5 s, inside the 1 s run.
-    export(&tiny_policy(TASK, 2, 1.0), Some(0.5), None, &policy);
+    export(p, Some(0.5), None, &policy);
+    let layout = OnnxPolicy::load(&policy, SessionOptions::default())
+        .expect("load")
+        .layout();
+    assert_eq!(layout, p.config.layout().expect("layout"), "{kind}");
     let log = d.join("run.log");
     let spec = TaskSpec::bundled(TASK).expect("spec");
     let s = app::run(&RunOptions {
@@ -171,16 +201,33 @@ fn a_sim_run_masks_the_reference_online_from_tau_and_replays_bit_exactly() {
     let (meta, recs) = read_log(&log);
     assert_eq!(meta.tau_s, 0.5);
     assert_eq!(recs.len(), 30);
-    let r0 = Layout::new(TASK).reference_offset();
+    let r0 = layout.reference_offset();
+    assert_eq!(recs[0].obs.len(), layout.obs_dim(), "{kind}");
     let mut before = 0;
     let mut after = 0;
     for r in &recs {
         assert_eq!(r.safety, Safety::Running, "tick {}", r.tick);
-        let block = &r.obs[r0..r0 + REFERENCE_DIM];
+        let block = &r.obs[r0..r0 + layout.reference_dim()];
         if (r.tick as f64) * CONTROL_DT_S < 0.5 - 1e-9 {
             assert_eq!(block[0], 1.0, "ref_active at tick {}", r.tick);
             assert_eq!(block[2], 0.5, "τ observed at tick {}", r.tick);
             assert!(block[3..].iter().any(|&x| x != 0.0));
+            if layout.reference_dim() > REFERENCE_DIM {
+                // The reference's joints as the runtime samples them (the trainer's
+                // interpolation), relative to the default pose.
+                let t = r.tick as f64 * CONTROL_DT_S;
+                let f = reference_m.sample(t);
+                let j0 = REFERENCE_DIM;
+                for i in 0..g1_model::NUM_JOINTS {
+                    let want = (f.q_rad[i] - g1_model::pose::DEFAULT_STANDING.q_rad[i]) as f32;
+                    assert_eq!(
+                        block[j0 + i].to_bits(),
+                        want.to_bits(),
+                        "tick {} joint {i}",
+                        r.tick
+                    );
+                }
+            }
             before += 1;
         } else {
             assert!(

@@ -39,6 +39,7 @@ impl Data {
     fn batch(&self) -> Batch<'_> {
         Batch {
             obs: &self.obs,
+            critic: &[],
             actions: &self.actions,
             logp: &self.logp,
             values: &self.values,

@@ -18,6 +18,9 @@ use trainer::env::TrackingEnv;
 use trainer::policy::Policy;
 use trainer::train::{self, Adam, Batch, TrainConfig};
 
+/// Timed update minibatches (after one warm-up) whose median the projection uses.
+const MINIBATCH_REPEATS: usize = 5;
+
 /// Resident set size of this process, bytes.
 fn rss_bytes() -> u64 {
     std::fs::read_to_string("/proc/self/statm")
@@ -112,11 +115,30 @@ pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<f64> {
     let obs_t = Tensor::from_slice(&obs)
         .view([n as i64, d as i64])
         .to_device(device);
-    let _ = tch::no_grad(|| (policy.actor_mean(&obs_t), policy.value(&obs_t)));
+    let cd = cfg.policy.critic_extra_dim;
+    let mut extra = vec![0f32; n * cd];
+    fill(&mut extra, 8);
+    let extra_t = (cd > 0).then(|| {
+        Tensor::from_slice(&extra)
+            .view([n as i64, cd as i64])
+            .to_device(device)
+    });
+    let _ = tch::no_grad(|| {
+        (
+            policy.actor_mean(&obs_t),
+            policy.value(&obs_t, extra_t.as_ref()),
+        )
+    });
     let t0 = Instant::now();
     let reps = 3;
     for _ in 0..reps {
-        let (m, v) = tch::no_grad(|| (policy.actor_mean(&obs_t), policy.value(&obs_t)));
+        let (m, v) = tch::no_grad(|| {
+            (
+                policy.actor_mean(&obs_t),
+                policy.value(&obs_t, extra_t.as_ref()),
+            )
+        });
+        let v = v?;
         let _ = (
             Vec::<f32>::try_from(m.flatten(0, -1).to_device(tch::Device::Cpu))?,
             v,
@@ -133,8 +155,11 @@ pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<f64> {
     let mut r = vec![0f32; minibatch];
     fill(&mut r, 13);
     let logp = vec![-30.0f32; minibatch];
+    let mut crit = vec![0f32; minibatch * cd];
+    fill(&mut crit, 14);
     let batch = Batch {
         obs: &o,
+        critic: &crit,
         actions: &act,
         logp: &logp,
         values: &r,
@@ -148,10 +173,27 @@ pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<f64> {
     };
     let mut adam = Adam::new(&policy);
     train::ppo_update(&policy, &mut adam, &batch, &one, 1, cfg.ppo.learning_rate)?;
-    let t0 = Instant::now();
-    train::ppo_update(&policy, &mut adam, &batch, &one, 2, cfg.ppo.learning_rate)?;
-    let minibatch_s = t0.elapsed().as_secs_f64();
     let activations = rss_bytes().saturating_sub(before_update) as f64;
+    // The median of several timed minibatches after the warm-up: one timing is at the mercy of
+    // whatever else the machine does in that second (two earlier dry runs of the same update
+    // read 1.58 s and 9.44 s), and the spread is printed beside it.
+    let mut times: Vec<f64> = (0..MINIBATCH_REPEATS)
+        .map(|k| {
+            let t0 = Instant::now();
+            train::ppo_update(
+                &policy,
+                &mut adam,
+                &batch,
+                &one,
+                2 + k as u64,
+                cfg.ppo.learning_rate,
+            )
+            .map(|_| t0.elapsed().as_secs_f64())
+        })
+        .collect::<std::result::Result<_, _>>()?;
+    times.sort_by(f64::total_cmp);
+    let minibatch_s = times[times.len() / 2];
+    let (fastest_s, slowest_s) = (times[0], times[times.len() - 1]);
 
     let rollout_s = cfg.rollout_steps as f64 * (env_step_s + forward_s);
     let update_s = (cfg.ppo.epochs * cfg.ppo.minibatches) as f64 * minibatch_s;
@@ -171,8 +213,8 @@ pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<f64> {
     );
     println!("    forward      {:.3} s for {n} observations", forward_s);
     println!(
-        "    minibatch    {:.3} s for {minibatch} samples (forward, backward, clip, Adam)",
-        minibatch_s
+        "    minibatch    {:.3} s for {minibatch} samples (forward, backward, clip, Adam; median of {MINIBATCH_REPEATS}, {:.3}–{:.3} s)",
+        minibatch_s, fastest_s, slowest_s
     );
     println!("  projected:");
     println!(

@@ -43,7 +43,7 @@ use crate::domain::{self, DomainEpisode, DomainRandomization, Nominal};
 use g1_model::NUM_JOINTS;
 use g1_model::contract::ACTION_DIM;
 use g1_model::contract::{
-    self, Layout, ReferenceClock, ReferenceTargets, TiltRule, action_to_targets,
+    self, Layout, ReferenceBlock, ReferenceClock, ReferenceTargets, TiltRule, action_to_targets,
 };
 use g1_model::kinematics::{Frame, hands_feet};
 use g1_model::mjcf::{Physics, RobotOptions, Scene, Task};
@@ -53,6 +53,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use task::{Candidate, TaskState, TaskTracker};
+
+use crate::tracking::{BodyMotion, BodyPoses};
+pub use crate::tracking::{RewardTerms, Rule, Rules, StartNoise, Terminations};
 
 /// Names of the tracking terms, in reward order.
 pub const TERMS: [&str; 4] = ["pose", "velocity", "end_effector", "root"];
@@ -284,6 +287,28 @@ mod tilt_serde {
     }
 }
 
+/// Serde for a [`ReferenceBlock`] by its name.
+mod reference_serde {
+    use g1_model::contract::ReferenceBlock;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(r: &ReferenceBlock, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(r.name())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<ReferenceBlock, D::Error> {
+        let name = String::deserialize(d)?;
+        [ReferenceBlock::Method, ReferenceBlock::Rich]
+            .into_iter()
+            .find(|b| b.name() == name)
+            .ok_or_else(|| {
+                serde::de::Error::custom(format!(
+                    "unknown reference block `{name}` (expected method or rich)"
+                ))
+            })
+    }
+}
+
 mod physics_serde {
     use g1_model::mjcf::Physics;
     use serde::{Deserialize, Deserializer, Serializer};
@@ -344,6 +369,23 @@ pub struct TrackingConfig {
     /// Domain randomisation (older run files, and the default: off).
     #[serde(default)]
     pub domain_randomization: DomainRandomization,
+    /// The tracking reward's terms (older run files, and the `paper` preset: the method's).
+    #[serde(default)]
+    pub reward_terms: RewardTerms,
+    /// The reference-relative terminations (older run files, and `paper`: the method's).
+    #[serde(default)]
+    pub terminations: Terminations,
+    /// Noise on the start state's root at each reset (older run files, and `paper`: none).
+    #[serde(default)]
+    pub start_noise: StartNoise,
+    /// The observation's reference block (older run files, and `paper`: the method's 18
+    /// values; the policy's `reference_dim` must match it).
+    #[serde(default, with = "reference_serde")]
+    pub reference_block: ReferenceBlock,
+    /// Whether the environment also writes the asymmetric critic's privileged block
+    /// ([`crate::tracking::CRITIC_EXTRA_DIM`] values per world; older run files: no).
+    #[serde(default)]
+    pub critic_extra: bool,
 }
 
 impl Default for TrackingConfig {
@@ -364,6 +406,11 @@ impl Default for TrackingConfig {
             physics: Physics::TRAINING,
             reward: RewardMode::Tracking,
             domain_randomization: DomainRandomization::OFF,
+            reward_terms: RewardTerms::Method,
+            terminations: Terminations::Method,
+            start_noise: StartNoise::NONE,
+            critic_extra: false,
+            reference_block: ReferenceBlock::Method,
         }
     }
 }
@@ -421,6 +468,21 @@ impl TrackingConfig {
         }
         self.domain_randomization
             .validate(self.physics.substeps as usize)?;
+        if let RewardTerms::Body(b) = &self.reward_terms {
+            b.validate()?;
+        }
+        if let Terminations::Anchor(a) = &self.terminations {
+            for (name, x) in [
+                ("anchor_height_m", a.anchor_height_m),
+                ("gravity_z", a.gravity_z),
+                ("end_effector_height_m", a.end_effector_height_m),
+            ] {
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(format!("tracking.terminations.{name} must be > 0, got {x}"));
+                }
+            }
+        }
+        self.start_noise.validate()?;
         Ok(())
     }
 }
@@ -505,6 +567,8 @@ pub struct Episode {
     pub task_term_means: Vec<f64>,
     /// The task state at the end.
     pub task: TaskState,
+    /// The termination rules that fired at the end (empty for a time-out).
+    pub rules: Rules,
 }
 
 struct Slot {
@@ -523,6 +587,12 @@ struct Slot {
     truncated: bool,
     finished: Option<Episode>,
     physics_s: f64,
+    /// The step's tracking terms in [`TrackingEnv::tracking_term_names`] order.
+    detail: Vec<f64>,
+    /// The asymmetric critic's privileged block now (empty unless configured).
+    critic: Vec<f32>,
+    /// The same at the end of an episode that just ended.
+    final_critic: Vec<f32>,
 }
 
 /// The batched tracking environment.
@@ -563,6 +633,13 @@ pub struct StepOut {
     pub task_rewards: Vec<f32>,
     /// Task terms' mean values over the control period, row-major `[N, terms]`.
     pub task_terms: Vec<f64>,
+    /// Every tracking term of the step, row-major `[N, tracking_term_names().len()]`: the
+    /// method's four terms, or the body reward's six kernels and two penalties' raw values.
+    pub term_detail: Vec<f64>,
+    /// For ended episodes, the critic's privileged block before the reset (row-major,
+    /// [`crate::tracking::CRITIC_EXTRA_DIM`] each; zeros for the others; empty unless
+    /// configured).
+    pub final_critic: Vec<f32>,
     /// Episodes that ended in this step.
     pub episodes: Vec<Episode>,
     /// Time spent in `mj_step` with the motor PD, summed over the worlds (thread-seconds).
@@ -580,6 +657,8 @@ fn robot_targets(s: &RobotState) -> ReferenceTargets {
             },
             &s.q_rad,
         ),
+        q_rad: s.q_rad,
+        dq_rad_s: s.dq_rad_s,
     }
 }
 
@@ -615,6 +694,99 @@ pub fn tracking_errors(s: &RobotState, r: &motion::RefFrame) -> [f64; 4] {
     let q_err = motion::ik::rotation_error(r.pelvis_quat_wxyz, s.pelvis_quat_wxyz);
     let angle2 = q_err.iter().map(|x| x * x).sum::<f64>();
     [pose, vel, ee, pos + 0.1 * angle2]
+}
+
+/// Names of the tracking terms a reward reports per step ([`StepOut::term_detail`]): the
+/// method's four, or the body reward's kernels then its penalties.
+pub fn tracking_term_names(terms: &RewardTerms) -> Vec<&'static str> {
+    match terms {
+        RewardTerms::Method => TERMS.to_vec(),
+        RewardTerms::Body(_) => crate::tracking::BODY_TERMS
+            .iter()
+            .chain(&crate::tracking::BODY_PENALTIES)
+            .copied()
+            .collect(),
+    }
+}
+
+/// The tracked bodies of a robot state.
+fn bodies_of(s: &RobotState) -> BodyPoses {
+    BodyPoses::of(s.pelvis_in_world_m, s.pelvis_quat_wxyz, &s.q_rad)
+}
+
+/// The tracked bodies of the reference at `t_s`.
+fn reference_bodies(reference: &Reference, t_s: f64) -> BodyPoses {
+    reference_frame_bodies(&reference.sample(t_s))
+}
+
+/// The termination rules that fire for a robot state `s` against the reference frame `r`:
+/// a non-finite pelvis, the task layer's fall (`task_fallen`) and the tilt test always; while
+/// the reference is followed (`active`), the method's pelvis-below, pelvis-distance and
+/// hands/feet-rms tests (`hands_feet_ms`: the mean-squared hands/feet error, m²) or the
+/// trackers' anchor tests on the tracked bodies (`bodies`: the robot's and the reference's),
+/// as `cfg.terminations` says.
+#[allow(clippy::too_many_arguments)]
+pub fn termination_rules(
+    cfg: &TrackingConfig,
+    tilt: TiltRule,
+    s: &RobotState,
+    r: &motion::RefFrame,
+    hands_feet_ms: f64,
+    bodies: Option<(&BodyPoses, &BodyPoses)>,
+    active: bool,
+    task_fallen: bool,
+) -> Rules {
+    let mut rules = Rules::default();
+    rules.set(
+        Rule::NonFinite,
+        !s.pelvis_in_world_m.iter().all(|x| x.is_finite()),
+    );
+    rules.set(Rule::TaskFall, task_fallen);
+    rules.set(
+        Rule::Tilt,
+        tilt.is_fault(
+            &s.pelvis_quat_wxyz,
+            &r.pelvis_quat_wxyz,
+            active,
+            cfg.fall_uprightness,
+        ),
+    );
+    if !active {
+        return rules;
+    }
+    match &cfg.terminations {
+        Terminations::Method => {
+            let root_err = (0..3)
+                .map(|k| (s.pelvis_in_world_m[k] - r.pelvis_in_world_m[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            rules.set(
+                Rule::PelvisBelow,
+                s.pelvis_in_world_m[2] < r.pelvis_in_world_m[2] - cfg.fall_height_m,
+            );
+            rules.set(Rule::PelvisDistance, root_err > cfg.max_root_error_m);
+            rules.set(
+                Rule::HandsFeetRms,
+                hands_feet_ms.sqrt() > cfg.max_end_effector_error_m,
+            );
+        }
+        Terminations::Anchor(a) => {
+            let owned;
+            let (robot, reference) = match bodies {
+                Some(b) => b,
+                None => {
+                    owned = (bodies_of(s), reference_frame_bodies(r));
+                    (&owned.0, &owned.1)
+                }
+            };
+            rules.0 |= crate::tracking::anchor_rules(a, robot, reference).0;
+        }
+    }
+    rules
+}
+
+fn reference_frame_bodies(f: &motion::RefFrame) -> BodyPoses {
+    BodyPoses::of(f.pelvis_in_world_m, f.pelvis_quat_wxyz, &f.q_rad)
 }
 
 /// The tracking reward and its terms from the errors.
@@ -673,7 +845,7 @@ impl TrackingEnv {
         }
         let sim = G1Sim::from_scene(scene, &RobotOptions::with_physics(cfg.physics))?;
         let task = scene.task();
-        let layout = Layout::new(task);
+        let layout = Layout::with_reference(task, cfg.reference_block);
         let first = reset_state(&reference, 0.0);
         let mut batch = BatchSim::new(&sim, n_envs, threads, &first)?;
         let dr = cfg.domain_randomization;
@@ -695,6 +867,12 @@ impl TrackingEnv {
             .map(|c| c.terms.iter().map(|t| t.name.clone()).collect())
             .unwrap_or_default();
         let k = term_names.len();
+        let tracking_names = tracking_term_names(&cfg.reward_terms);
+        let critic_dim = if cfg.critic_extra {
+            crate::tracking::CRITIC_EXTRA_DIM
+        } else {
+            0
+        };
         let slots = (0..n_envs)
             .map(|i| {
                 Ok(Slot {
@@ -725,6 +903,9 @@ impl TrackingEnv {
                     truncated: false,
                     finished: None,
                     physics_s: 0.0,
+                    detail: vec![0.0; tracking_names.len()],
+                    critic: vec![0.0; critic_dim],
+                    final_critic: vec![0.0; critic_dim],
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -751,6 +932,24 @@ impl TrackingEnv {
     /// Names of the task reward's terms (empty without a candidate), in column order.
     pub fn task_term_names(&self) -> &[String] {
         &self.term_names
+    }
+
+    /// Names of the tracking terms in [`StepOut::term_detail`], in column order.
+    pub fn tracking_term_names(&self) -> Vec<&'static str> {
+        tracking_term_names(&self.sh.cfg.reward_terms)
+    }
+
+    /// Size of the asymmetric critic's privileged block (0 unless configured).
+    pub fn critic_dim(&self) -> usize {
+        self.slots.first().map_or(0, |s| s.critic.len())
+    }
+
+    /// The critic's privileged blocks now, row-major `[N, critic_dim]`, into `out`.
+    pub fn critic_into(&self, out: &mut Vec<f32>) {
+        out.clear();
+        for s in &self.slots {
+            out.extend_from_slice(&s.critic);
+        }
     }
 
     /// The tilt rule in force.
@@ -831,6 +1030,8 @@ impl TrackingEnv {
             .map_err(batch_error)?;
         let d = self.sh.layout.obs_dim();
         let k = self.term_names.len();
+        let kd = self.slots.first().map_or(0, |s| s.detail.len());
+        let cd = self.critic_dim();
         let mut out = StepOut {
             rewards: Vec::with_capacity(n),
             terminated: Vec::with_capacity(n),
@@ -840,6 +1041,8 @@ impl TrackingEnv {
             terms: Vec::with_capacity(n),
             task_rewards: Vec::with_capacity(n),
             task_terms: Vec::with_capacity(n * k),
+            term_detail: Vec::with_capacity(n * kd),
+            final_critic: vec![0.0; n * cd],
             episodes: Vec::new(),
             physics_thread_s: 0.0,
         };
@@ -852,8 +1055,10 @@ impl TrackingEnv {
             out.terms.push(s.terms);
             out.task_rewards.push(s.task_reward);
             out.task_terms.extend_from_slice(&s.task_terms);
+            out.term_detail.extend_from_slice(&s.detail);
             if s.terminated || s.truncated {
                 out.final_obs[i * d..(i + 1) * d].copy_from_slice(&s.final_obs);
+                out.final_critic[i * cd..(i + 1) * cd].copy_from_slice(&s.final_critic);
             }
             if let Some(e) = s.finished.take() {
                 out.episodes.push(e);
@@ -1188,6 +1393,7 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
     };
     let mut state = reset_state(reference, start_t_s);
     g1_sim::perturb_joints(&mut slot.rng, &mut state.q_rad, cfg.reset_noise_rad);
+    cfg.start_noise.apply(&mut slot.rng, &mut state);
     // The command in effect as the episode starts: the reset's hold of its pose.
     start_domain(w, slot, sh, || Ok(state.q_rad))?;
     w.reset(&state)?;
@@ -1265,6 +1471,16 @@ fn observe(w: &World, slot: &mut Slot, sh: &Shared, into_final: bool) -> Result<
         duration_s: sh.reference.duration_s(),
     };
     let reference_now = sh.reference.sample(t).targets();
+    if !slot.critic.is_empty() {
+        let robot = bodies_of(&s);
+        let refb = clock.active().then(|| reference_bodies(&sh.reference, t));
+        let out = if into_final {
+            &mut slot.final_critic
+        } else {
+            &mut slot.critic
+        };
+        crate::tracking::write_critic_extra(&robot, refb.as_ref(), out);
+    }
     let out = if into_final {
         &mut slot.final_obs
     } else {
@@ -1293,6 +1509,10 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
         what: format!("action: {e}"),
         env: i,
     })?;
+    // The bodies before the step (their velocities over it are finite differences).
+    let needs_bodies = matches!(cfg.reward_terms, RewardTerms::Body(_))
+        || matches!(cfg.terminations, Terminations::Anchor(_));
+    let robot_before = needs_bodies.then(|| bodies_of(&w.state()));
     let tick = std::time::Instant::now();
     match &mut slot.ep.domain {
         None => {
@@ -1314,15 +1534,60 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
     }
     slot.physics_s = tick.elapsed().as_secs_f64();
     slot.ep.steps += 1;
-    slot.ep.prev_action.copy_from_slice(&slot.action);
     let s = w.state();
     let t = episode_t(slot);
     let r = reference.sample(t);
     let errors = tracking_errors(&s, &r);
-    let (reward, terms) = tracking_reward(&errors, cfg);
-    if let Some(m) = (0..4).find(|&m| !terms[m].is_finite()) {
+    let bodies = robot_before.map(|before| {
+        let dt = g1_model::CONTROL_DT_S;
+        let robot_now = bodies_of(&s);
+        let ref_now = reference_bodies(reference, t);
+        let ref_before = reference_bodies(reference, t - dt);
+        (
+            BodyMotion::between(&before, &robot_now, dt),
+            BodyMotion::between(&ref_before, &ref_now, dt),
+        )
+    });
+    let (reward, terms) = match (&cfg.reward_terms, &bodies) {
+        (RewardTerms::Body(b), Some((robot, refm))) => {
+            let bt = crate::tracking::body_terms(
+                b,
+                robot,
+                refm,
+                &slot.action,
+                &slot.ep.prev_action,
+                &s.q_rad,
+            );
+            for (d, v) in slot
+                .detail
+                .iter_mut()
+                .zip(bt.kernels.iter().chain(&bt.penalties))
+            {
+                *d = *v;
+            }
+            (bt.reward, bt.families)
+        }
+        _ => {
+            let (reward, terms) = tracking_reward(&errors, cfg);
+            for (d, v) in slot.detail.iter_mut().zip(&terms) {
+                *d = *v;
+            }
+            (reward, terms)
+        }
+    };
+    slot.ep.prev_action.copy_from_slice(&slot.action);
+    if let Some(m) = (0..slot.detail.len()).find(|&m| !slot.detail[m].is_finite()) {
         return Err(EnvError::NonFinite {
-            what: format!("reward term `{}`", TERMS[m]),
+            what: format!(
+                "reward term `{}`",
+                tracking_term_names(&cfg.reward_terms)[m]
+            ),
+            env: i,
+        });
+    }
+    if !reward.is_finite() {
+        return Err(EnvError::NonFinite {
+            what: "tracking reward".into(),
             env: i,
         });
     }
@@ -1357,21 +1622,17 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
     }
     // Reference-relative tests only while the reference is followed (t < τ).
     let active = clock.active();
-    let root_err = (0..3)
-        .map(|k| (s.pelvis_in_world_m[k] - r.pelvis_in_world_m[k]).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    let tilted = sh.tilt.is_fault(
-        &s.pelvis_quat_wxyz,
-        &r.pelvis_quat_wxyz,
+    let rules = termination_rules(
+        cfg,
+        sh.tilt,
+        &s,
+        &r,
+        errors[2],
+        bodies.as_ref().map(|(robot, refm)| (&robot.now, &refm.now)),
         active,
-        cfg.fall_uprightness,
+        slot.tracker.state().fallen,
     );
-    let below = active && s.pelvis_in_world_m[2] < r.pelvis_in_world_m[2] - cfg.fall_height_m;
-    let lost = active
-        && (root_err > cfg.max_root_error_m || errors[2].sqrt() > cfg.max_end_effector_error_m);
-    let fallen = tilted || below || slot.tracker.state().fallen;
-    slot.terminated = fallen || lost || !s.pelvis_in_world_m.iter().all(|x| x.is_finite());
+    slot.terminated = !rules.is_empty();
     slot.truncated = !slot.terminated && t + g1_model::CONTROL_DT_S > horizon_of(slot, sh) + 1e-9;
     if slot.terminated || slot.truncated {
         observe(w, slot, sh, true).map_err(with_env)?;
@@ -1388,6 +1649,7 @@ fn step_one(i: usize, w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()>
             task_ret: slot.ep.task_ret,
             task_term_means: slot.ep.task_term_sums.iter().map(|x| x / steps).collect(),
             task: state.clone(),
+            rules,
         });
         begin_episode(w, slot, sh)?;
     }
@@ -1400,6 +1662,102 @@ mod tests {
 
     fn crouch() -> Reference {
         motion::synthetic::crouch(2.0, 0.12, 30.0).unwrap()
+    }
+
+    /// The robot exactly at the reference's frame `t_s`.
+    fn at_frame(r: &Reference, t_s: f64) -> (RobotState, motion::RefFrame) {
+        (reset_state(r, t_s), r.sample(t_s))
+    }
+
+    fn rules_of(cfg: &TrackingConfig, s: &RobotState, f: &motion::RefFrame, active: bool) -> Rules {
+        let e = tracking_errors(s, f);
+        termination_rules(cfg, TiltRule::Absolute, s, f, e[2], None, active, false)
+    }
+
+    #[test]
+    fn each_method_termination_fires_just_past_its_bound_and_not_just_inside() {
+        let r = crouch();
+        let cfg = TrackingConfig::default();
+        let (s, f) = at_frame(&r, 0.5);
+        assert!(rules_of(&cfg, &s, &f, true).is_empty());
+        let eps = 1e-6;
+        // Pelvis distance (0.5 m), horizontally.
+        for (d, fires) in [(0.5 - eps, false), (0.5 + eps, true)] {
+            let mut m = s;
+            m.pelvis_in_world_m[0] += d;
+            let got = rules_of(&cfg, &m, &f, true);
+            assert_eq!(got.has(Rule::PelvisDistance), fires, "{d}: {got:?}");
+            // … only while the reference is followed.
+            assert!(!rules_of(&cfg, &m, &f, false).has(Rule::PelvisDistance));
+        }
+        // Pelvis below the reference (0.3 m): lowered with the whole body, so the hands and feet
+        // stay matched relative to the pelvis.
+        for (d, fires) in [(0.3 - eps, false), (0.3 + eps, true)] {
+            let mut m = s;
+            m.pelvis_in_world_m[2] -= d;
+            assert_eq!(
+                rules_of(&cfg, &m, &f, true).has(Rule::PelvisBelow),
+                fires,
+                "{d}"
+            );
+        }
+        // Hands/feet rms (0.4 m), on a constructed error.
+        let e = tracking_errors(&s, &f);
+        for (rms, fires) in [(0.4 - eps, false), (0.4 + eps, true)] {
+            let got = termination_rules(
+                &cfg,
+                TiltRule::Absolute,
+                &s,
+                &f,
+                rms * rms,
+                None,
+                true,
+                false,
+            );
+            assert_eq!(got.has(Rule::HandsFeetRms), fires, "{rms}");
+        }
+        assert!(e[2] < 1e-20);
+        // Tilt (uprightness 0.5: 60°), whatever the reference.
+        for (deg, fires) in [(60.0 - 1e-4, false), (60.0 + 1e-4, true)] {
+            let mut m = s;
+            let h = 0.5 * f64::to_radians(deg);
+            m.pelvis_quat_wxyz = [h.cos(), h.sin(), 0.0, 0.0];
+            assert_eq!(
+                rules_of(&cfg, &m, &f, false).has(Rule::Tilt),
+                fires,
+                "{deg}°"
+            );
+        }
+        // The task layer's fall, always.
+        let got = termination_rules(&cfg, TiltRule::Absolute, &s, &f, 0.0, None, false, true);
+        assert!(got.has(Rule::TaskFall));
+    }
+
+    #[test]
+    fn the_anchor_terminations_replace_the_method_tests_and_have_no_horizontal_one() {
+        let r = crouch();
+        let cfg = TrackingConfig {
+            terminations: Terminations::Anchor(crate::tracking::AnchorTerminations::TRACKERS),
+            ..TrackingConfig::default()
+        };
+        let (s, f) = at_frame(&r, 0.5);
+        let mut far = s;
+        far.pelvis_in_world_m[0] += 2.0;
+        assert!(
+            rules_of(&cfg, &far, &f, true).is_empty(),
+            "2 m ahead, upright: no rule"
+        );
+        // The whole robot 0.25 m low: anchor and end effectors, just past and just inside.
+        let eps = 1e-6;
+        for (d, fires) in [(0.25 - eps, false), (0.25 + eps, true)] {
+            let mut m = s;
+            m.pelvis_in_world_m[2] -= d;
+            let got = rules_of(&cfg, &m, &f, true);
+            assert_eq!(got.has(Rule::AnchorHeight), fires, "{d}: {got:?}");
+            assert_eq!(got.has(Rule::EndEffectorHeight), fires, "{d}: {got:?}");
+            assert!(!got.has(Rule::PelvisBelow) && !got.has(Rule::PelvisDistance));
+            assert!(rules_of(&cfg, &m, &f, false).is_empty(), "released: {d}");
+        }
     }
 
     #[test]

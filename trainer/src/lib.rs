@@ -6,6 +6,8 @@
 
 pub mod domain;
 pub mod env;
+pub mod evaluate;
 pub mod policy;
 pub mod ppo;
+pub mod tracking;
 pub mod train;

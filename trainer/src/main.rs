@@ -240,6 +240,7 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
         video_width: 640,
         video_height: 480,
         domain_randomization: None,
+        recipe: None,
     })
     .map(|_| ())
 }

@@ -69,6 +69,10 @@ pub struct PipelineArgs {
     /// or `robot` (see `trainer track --domain-randomization`).
     #[arg(long, value_enum)]
     pub domain_randomization: Option<trainer::domain::DomainPreset>,
+    /// The trackers' recipe for the tracker (and so every later stage, which inherits its
+    /// reward terms, terminations, network and PPO settings): as `trainer track --recipe`.
+    #[arg(long)]
+    pub recipe: Option<String>,
 }
 
 /// One stage's line of the summary.
@@ -248,6 +252,10 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
         init_from: None,
         dry_run: false,
         domain_randomization: a.domain_randomization,
+        recipe: a.recipe.clone(),
+        minutes: None,
+        eval_every: None,
+        eval_episodes: None,
     })?;
     record(&mut stages_done, "track", &track, t0, before);
     let start = a.out.join("track-start");

@@ -106,18 +106,29 @@ struct Block {
     ff2: nn::Linear,
 }
 
+/// The actor's layers, by architecture ([`policy_export::config::Arch`]).
+enum Actor {
+    Transformer {
+        encoders: Vec<(nn::Linear, nn::Linear)>,
+        token_embed: Tensor,
+        blocks: Vec<Block>,
+        ln_f: nn::LayerNorm,
+        head: Vec<nn::Linear>,
+        head_out: nn::Linear,
+    },
+    Mlp {
+        layers: Vec<nn::Linear>,
+        out: nn::Linear,
+    },
+}
+
 /// Actor, critic and normaliser.
 pub struct Policy {
     /// The configuration.
     pub config: PolicyConfig,
     /// All trainable variables.
     pub vs: nn::VarStore,
-    encoders: Vec<(nn::Linear, nn::Linear)>,
-    token_embed: Tensor,
-    blocks: Vec<Block>,
-    ln_f: nn::LayerNorm,
-    head: Vec<nn::Linear>,
-    head_out: nn::Linear,
+    actor: Actor,
     /// Learned log standard deviation of the actions.
     pub log_std: Tensor,
     critic: Vec<nn::Linear>,
@@ -173,12 +184,76 @@ impl Policy {
         let vs = nn::VarStore::new(Device::Cpu);
         let root = vs.root();
         let actor = &root / "actor";
+        let net = if config.arch == policy_export::config::Arch::Mlp {
+            let p = &actor / "mlp";
+            let mut prev = config.obs_dim();
+            let layers = config
+                .head_hidden
+                .iter()
+                .enumerate()
+                .map(|(k, &w)| {
+                    let l = linear(&p / format!("l{k}"), prev, w);
+                    prev = w;
+                    l
+                })
+                .collect();
+            Actor::Mlp {
+                layers,
+                out: linear(&p / "out", prev, config.action_dim),
+            }
+        } else {
+            Self::transformer(&actor, &config)
+        };
+        let log_std = actor.var(
+            "log_std",
+            &[config.action_dim as i64],
+            nn::Init::Const(config.init_log_std),
+        );
+        let critic_path = &root / "critic";
+        let mut prev = config.obs_dim() + config.critic_extra_dim;
+        let critic = config
+            .critic_hidden
+            .iter()
+            .enumerate()
+            .map(|(k, &w)| {
+                let l = linear(&critic_path / format!("l{k}"), prev, w);
+                prev = w;
+                l
+            })
+            .collect();
+        let critic_out = linear(&critic_path / "out", prev, 1);
+        // Small initial actions: PPO starts near the default pose.
+        let last = match &net {
+            Actor::Transformer { head_out, .. } => head_out,
+            Actor::Mlp { out, .. } => out,
+        };
+        tch::no_grad(|| last.ws.shallow_clone().f_mul_scalar_(0.01)).map(drop)?;
+        let norm = RunningNorm::new(config.obs_dim());
+        let mut p = Policy {
+            norm_mean: Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+            norm_inv_std: Tensor::ones([1], (Kind::Float, Device::Cpu)),
+            config,
+            vs,
+            actor: net,
+            log_std,
+            critic,
+            critic_out,
+            norm,
+            ponr_window_s: None,
+            tau_star_s: None,
+        };
+        p.refresh_norm();
+        Ok(p)
+    }
+
+    /// The transformer actor's layers under `actor`.
+    fn transformer(actor: &nn::Path, config: &PolicyConfig) -> Actor {
         let t = config.token_dim;
         let encoders = policy_export::config::TOKEN_BLOCKS
             .iter()
             .zip(config.block_dims())
             .map(|(block, dim)| {
-                let p = &actor / format!("enc_{block}");
+                let p = actor / format!("enc_{block}");
                 (
                     linear(&p / "l0", dim, config.encoder_hidden),
                     linear(&p / "l1", config.encoder_hidden, t),
@@ -195,7 +270,7 @@ impl Policy {
         );
         let blocks = (0..config.layers)
             .map(|i| {
-                let p = &actor / format!("block{i}");
+                let p = actor / format!("block{i}");
                 Block {
                     ln1: layer_norm(&p / "ln1", t, config.ln_eps),
                     q: linear(&p / "attn_q", t, t),
@@ -208,9 +283,9 @@ impl Policy {
                 }
             })
             .collect();
-        let ln_f = layer_norm(&actor / "ln_f", t, config.ln_eps);
+        let ln_f = layer_norm(actor / "ln_f", t, config.ln_eps);
         let mut prev = 3 * t;
-        let head_path = &actor / "head";
+        let head_path = actor / "head";
         let head = config
             .head_hidden
             .iter()
@@ -222,47 +297,14 @@ impl Policy {
             })
             .collect();
         let head_out = linear(&head_path / "out", prev, config.action_dim);
-        let log_std = actor.var(
-            "log_std",
-            &[config.action_dim as i64],
-            nn::Init::Const(config.init_log_std),
-        );
-        let critic_path = &root / "critic";
-        let mut prev = config.obs_dim();
-        let critic = config
-            .critic_hidden
-            .iter()
-            .enumerate()
-            .map(|(k, &w)| {
-                let l = linear(&critic_path / format!("l{k}"), prev, w);
-                prev = w;
-                l
-            })
-            .collect();
-        let critic_out = linear(&critic_path / "out", prev, 1);
-        // Small initial actions: PPO starts near the default pose.
-        tch::no_grad(|| head_out.ws.shallow_clone().f_mul_scalar_(0.01)).map(drop)?;
-        let norm = RunningNorm::new(config.obs_dim());
-        let mut p = Policy {
-            norm_mean: Tensor::zeros([1], (Kind::Float, Device::Cpu)),
-            norm_inv_std: Tensor::ones([1], (Kind::Float, Device::Cpu)),
-            config,
-            vs,
+        Actor::Transformer {
             encoders,
             token_embed,
             blocks,
             ln_f,
             head,
             head_out,
-            log_std,
-            critic,
-            critic_out,
-            norm,
-            ponr_window_s: None,
-            tau_star_s: None,
-        };
-        p.refresh_norm();
-        Ok(p)
+        }
     }
 
     /// Recompute the f32 normaliser tensors from [`Policy::norm`] (after updating it).
@@ -306,11 +348,27 @@ impl Policy {
     /// Deterministic action (the Gaussian mean) for raw observations `[B, D]` → `[B, 29]`.
     pub fn actor_mean(&self, obs: &Tensor) -> Tensor {
         let x = self.network_input(obs);
+        let (encoders, token_embed, blocks, ln_f, head, head_out) = match &self.actor {
+            Actor::Mlp { layers, out } => {
+                let mut y = x;
+                for l in layers {
+                    y = y.apply(l).elu();
+                }
+                return out.forward(&y);
+            }
+            Actor::Transformer {
+                encoders,
+                token_embed,
+                blocks,
+                ln_f,
+                head,
+                head_out,
+            } => (encoders, token_embed, blocks, ln_f, head, head_out),
+        };
         let b = x.size()[0];
         let t = self.config.token_dim as i64;
         let mut start = 0;
-        let tokens: Vec<Tensor> = self
-            .encoders
+        let tokens: Vec<Tensor> = encoders
             .iter()
             .zip(self.config.block_dims())
             .map(|((l0, l1), dim)| {
@@ -319,11 +377,11 @@ impl Policy {
                 part.apply(l0).elu().apply(l1).unsqueeze(1)
             })
             .collect();
-        let mut x = Tensor::cat(&tokens, 1) + &self.token_embed;
+        let mut x = Tensor::cat(&tokens, 1) + token_embed;
         let heads = self.config.heads as i64;
         let dh = t / heads;
         let scale = f64::from(1.0f32 / (dh as f32).sqrt());
-        for blk in &self.blocks {
+        for blk in blocks {
             let h = x.apply(&blk.ln1);
             let split = |l: &nn::Linear| h.apply(l).view([b, 3, heads, dh]).transpose(1, 2);
             let (q, k, v) = (split(&blk.q), split(&blk.k), split(&blk.v));
@@ -333,20 +391,35 @@ impl Policy {
             let h = x.apply(&blk.ln2);
             x = &x + h.apply(&blk.ff1).relu().apply(&blk.ff2);
         }
-        let mut y = x.apply(&self.ln_f).reshape([b, 3 * t]);
-        for l in &self.head {
+        let mut y = x.apply(ln_f).reshape([b, 3 * t]);
+        for l in head {
             y = y.apply(l).elu();
         }
-        self.head_out.forward(&y)
+        head_out.forward(&y)
     }
 
-    /// State values for raw observations `[B, D]` → `[B]`.
-    pub fn value(&self, obs: &Tensor) -> Tensor {
-        let mut y = self.network_input(obs);
+    /// State values for raw observations `[B, D]` and, for an asymmetric critic, the
+    /// privileged block `[B, critic_extra_dim]` → `[B]`. A missing or mis-sized block is an
+    /// error, never a silent zero.
+    pub fn value(&self, obs: &Tensor, extra: Option<&Tensor>) -> Result<Tensor> {
+        let x = self.network_input(obs);
+        let want = self.config.critic_extra_dim as i64;
+        let mut y = match extra {
+            None if want == 0 => x,
+            Some(e) if want > 0 && e.size().get(1) == Some(&want) => {
+                Tensor::cat(&[x, e.to_kind(Kind::Float)], 1)
+            }
+            _ => {
+                return Err(PolicyError::Invalid(format!(
+                    "critic: expected {want} privileged values per row, got {:?}",
+                    extra.map(Tensor::size)
+                )));
+            }
+        };
         for l in &self.critic {
             y = y.apply(l).elu();
         }
-        self.critic_out.forward(&y).squeeze_dim(-1)
+        Ok(self.critic_out.forward(&y).squeeze_dim(-1))
     }
 
     /// The checkpoint without parameters (configuration, normaliser, PoNR).
@@ -451,7 +524,7 @@ mod tests {
         let obs = Tensor::from_slice(&values).view([5, d as i64]);
         let a = p.actor_mean(&obs);
         assert_eq!(a.size(), vec![5, 29]);
-        assert_eq!(p.value(&obs).size(), vec![5]);
+        assert_eq!(p.value(&obs, None).unwrap().size(), vec![5]);
         let c = p.to_checkpoint().unwrap();
         let bytes = c.to_bytes().unwrap();
         let back = Checkpoint::from_bytes(&bytes, "mem").unwrap();

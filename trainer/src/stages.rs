@@ -4,11 +4,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use g1_model::contract::ACTION_DIM;
 use g1_model::mjcf::Task;
-use serde::Serialize;
-use tch::Tensor;
-use trainer::env::{ResetMode, TERMS, TrackingEnv};
+use trainer::env::{ResetMode, TERMS};
 use trainer::policy::Policy;
 use trainer::train::{self, Preset, RunDir, Stage, TrainConfig};
 
@@ -80,6 +77,21 @@ pub struct TrackArgs {
     /// measured parts (worlds, env step, forward pass, one update minibatch); train nothing.
     #[arg(long)]
     pub dry_run: bool,
+    /// The trackers' recipe, lever by lever, on top of the preset: `all`, `none`, or a comma
+    /// list (`terminations,reward,exploration,adaptive-lr,batch,start-noise,mlp,critic`), each
+    /// optionally `-name` to take it out again (`all,-critic`).
+    #[arg(long)]
+    pub recipe: Option<String>,
+    /// Stop once this many minutes of training wall time are spent (in-run evaluations
+    /// excluded), even before the iterations.
+    #[arg(long, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
+    pub minutes: Option<f64>,
+    /// Evaluate from the first frame every N iterations into `eval.csv`/`eval.png` (0: never).
+    #[arg(long)]
+    pub eval_every: Option<usize>,
+    /// Episodes of each in-run evaluation.
+    #[arg(long, value_parser = g1_model::flags::positive_usize)]
+    pub eval_episodes: Option<usize>,
 }
 
 /// Arguments of `trainer finetune-start`.
@@ -275,6 +287,20 @@ pub fn track(a: &TrackArgs) -> Result<()> {
     if let Some(spec) = spec {
         cfg = cfg.with_spec(spec);
     }
+    if let Some(r) = &a.recipe {
+        for lever in train::Lever::parse_list(r).map_err(|e| anyhow::anyhow!("--recipe: {e}"))? {
+            lever.apply(&mut cfg);
+        }
+    }
+    if let Some(m) = a.minutes {
+        cfg.max_wall_s = Some(60.0 * m);
+    }
+    if let Some(n) = a.eval_every {
+        cfg.eval_every = n;
+    }
+    if let Some(n) = a.eval_episodes {
+        cfg.eval_episodes = n;
+    }
     if let Some(r) = &a.release {
         cfg.tracking.release =
             trainer::env::ReleaseTime::parse(r).map_err(|e| anyhow::anyhow!("--release {e}"))?;
@@ -364,6 +390,9 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
         &prev.reference,
     );
     cfg.n_envs = prev.n_envs;
+    cfg.rollout_steps = prev.rollout_steps;
+    cfg.eval_every = prev.eval_every;
+    cfg.eval_episodes = prev.eval_episodes;
     cfg.threads = prev.threads;
     cfg.seed = prev.seed.wrapping_add(1);
     cfg.ppo = trainer::ppo::PpoConfig {
@@ -390,372 +419,7 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
     run(&out, cfg, Some(policy))
 }
 
-/// The policy `trainer eval` runs.
-pub enum EvalPolicy {
-    /// A network (trained or freshly initialised).
-    Net(Box<Policy>),
-    /// Zero actions: the default pose held by the motor PD.
-    Zero,
-}
-
-impl EvalPolicy {
-    fn act(&self, obs: &[f32], n: usize, d: usize) -> Result<Vec<f32>> {
-        Ok(match self {
-            EvalPolicy::Net(p) => {
-                let o = Tensor::from_slice(obs)
-                    .view([n as i64, d as i64])
-                    .to_device(p.device());
-                Vec::<f32>::try_from(
-                    tch::no_grad(|| p.actor_mean(&o))
-                        .flatten(0, -1)
-                        .to_device(tch::Device::Cpu),
-                )?
-            }
-            EvalPolicy::Zero => vec![0.0; n * ACTION_DIM],
-        })
-    }
-}
-
-/// A task term's mean value in an evaluation.
-#[derive(Debug, Clone, Serialize)]
-pub struct TermReport {
-    /// Column name.
-    pub name: String,
-    /// Its weight in the candidate.
-    pub weight: f64,
-    /// Mean value per control step over every step of every episode.
-    pub mean: f64,
-}
-
-/// The evaluation report.
-#[derive(Debug, Clone, Serialize)]
-pub struct EvalReport {
-    /// The checkpoint evaluated.
-    pub checkpoint: String,
-    /// The task.
-    pub task: String,
-    /// Episodes run.
-    pub episodes: usize,
-    /// The release time, s (`None`: the reference was followed to its end).
-    pub tau_s: Option<f64>,
-    /// Episode length, s (τ + completion + success hold, or the reference's duration).
-    pub horizon_s: f64,
-    /// Episodes that ran the whole horizon without a termination (fall, tracking loss).
-    pub survival_rate: f64,
-    /// Episodes still running at τ (not terminated before the release; all of them without
-    /// a release).
-    pub reached_tau_rate: f64,
-    /// Episodes that succeeded by the task's Table IV criterion (held, and never fallen).
-    pub success_rate: f64,
-    /// Fraction of episodes in which each of the task's events latched.
-    pub events: Vec<(String, f64)>,
-    /// The candidate whose terms are reported.
-    pub candidate: Option<String>,
-    /// Mean task reward per control step.
-    pub task_reward: f64,
-    /// Mean undiscounted task return.
-    pub task_return: f64,
-    /// Every term of the candidate.
-    pub task_terms: Vec<TermReport>,
-    /// Root-mean-square error per tracking term over the steps before τ: joint pose (rad),
-    /// joint velocity (rad/s), end effectors (m), root (m, with the orientation share).
-    pub rms_errors: [f64; 4],
-    /// Mean per-step reward of each tracking term before τ.
-    pub term_rewards: [f64; 4],
-    /// Mean undiscounted tracking return.
-    pub mean_return: f64,
-    /// Mean time of the terminations, s.
-    pub mean_time_lost_s: Option<f64>,
-    /// Earliest termination, s.
-    pub first_time_lost_s: Option<f64>,
-    /// Reference duration, s.
-    pub reference_duration_s: f64,
-    /// The physics evaluated under (`Physics::settings`).
-    pub physics: String,
-}
-
-/// Evaluate a policy deterministically from the first frame, released at `tau_s` (never if
-/// `None`), over the whole horizon, in the run's scene with its task layer.
-pub fn evaluate(
-    policy: &EvalPolicy,
-    cfg: &TrainConfig,
-    episodes: usize,
-    label: &str,
-    tau_s: Option<f64>,
-) -> Result<EvalReport> {
-    Ok(evaluate_with(
-        &EvalRun {
-            policy,
-            after: None,
-            record_q: false,
-            record_rollout: false,
-        },
-        cfg,
-        episodes,
-        label,
-        tau_s,
-    )?
-    .0)
-}
-
-/// What an evaluation runs: one policy, or two chained (`after`: the policy that acts from
-/// episode time `switch_s` on), optionally recording every episode's joint positions.
-pub struct EvalRun<'a> {
-    /// The policy (before the switch, if chained).
-    pub policy: &'a EvalPolicy,
-    /// The policy after the switch and the switch time, s.
-    pub after: Option<(&'a EvalPolicy, f64)>,
-    /// Record joint positions per control step (for jerk).
-    pub record_q: bool,
-    /// Record the first episode as a [`render::Rollout`] (the world's `qpos` per control step,
-    /// the reference ghost, the reward terms) for a video or the player.
-    pub record_rollout: bool,
-}
-
-/// What [`evaluate_with`] returns: the report, each episode's joint trajectory when recorded,
-/// and the first episode as a rollout when recorded.
-pub type EvalOutput = (EvalReport, Vec<QTrace>, Option<render::Rollout>);
-
-/// Joint positions per control step of one episode (after each step, while it ran), rad.
-pub type QTrace = Vec<[f64; g1_model::NUM_JOINTS]>;
-
-/// As [`evaluate`], for an [`EvalRun`]; also returns each episode's joint trajectory when
-/// recorded (in episode order), and episode 0 (world 0 of the first round, which starts where
-/// the runtime's simulated run does) as a rollout when recorded.
-pub fn evaluate_with(
-    run: &EvalRun<'_>,
-    cfg: &TrainConfig,
-    episodes: usize,
-    label: &str,
-    tau_s: Option<f64>,
-) -> Result<EvalOutput> {
-    let policy = run.policy;
-    let reference = train::load_reference(cfg)?;
-    let duration = reference.duration_s();
-    let after = cfg.spec.as_ref().map_or(
-        cfg.tracking.after_release_s,
-        task::TaskSpec::after_release_s,
-    );
-    let tracking = trainer::env::TrackingConfig {
-        reset: ResetMode::FirstFrame,
-        release: match tau_s {
-            Some(tau_s) => trainer::env::ReleaseTime::Fixed { tau_s },
-            None => trainer::env::ReleaseTime::Never,
-        },
-        after_release_s: after,
-        // Evaluation measures the policy in the nominal scene, deterministically (episode 0
-        // starts where the runtime's simulated run does), whatever it was trained under.
-        domain_randomization: trainer::domain::DomainRandomization::OFF,
-        ..cfg.tracking
-    };
-    let horizon = tau_s.map_or(duration, |t| t + after);
-    let candidate = cfg.reward_candidate()?;
-    let n = episodes.clamp(1, 256);
-    let env_scene = cfg.scene()?;
-    let mut env = TrackingEnv::with_scene(
-        &env_scene,
-        reference,
-        tracking,
-        candidate.clone(),
-        n,
-        cfg.threads.max(1),
-        g1_sim::EVAL_SEED,
-    )?;
-    let k_terms = env.task_term_names().len();
-    let d = env.obs_dim();
-    let mut obs = Vec::new();
-    let mut finished: Vec<Option<trainer::env::Episode>> = vec![None; n];
-    let mut sq = [0.0f64; 4];
-    let mut rew = [0.0f64; 4];
-    let mut tracked_steps = 0.0f64;
-    let mut task_sums = vec![0.0f64; k_terms];
-    let mut task_reward_sum = 0.0f64;
-    let mut task_steps = 0.0f64;
-    let max_steps = (horizon / g1_model::CONTROL_DT_S).ceil() as usize + 2;
-    let mut done = 0;
-    let mut rounds = 0;
-    let mut results: Vec<trainer::env::Episode> = Vec::new();
-    let mut q_traces: Vec<QTrace> = Vec::new();
-    let term_names: Vec<String> = TERMS
-        .iter()
-        .map(|t| format!("tracking {t}"))
-        .chain(env.task_term_names().iter().map(|t| format!("task {t}")))
-        .chain(std::iter::once("task reward".to_string()))
-        .collect();
-    let mut rollout = run.record_rollout.then(|| render::Rollout {
-        title: match tau_s {
-            Some(t) => format!("{label}, released at τ = {t:.2} s, episode 0"),
-            None => format!("{label}, never released, episode 0"),
-        },
-        source: label.to_string(),
-        scene: env_scene,
-        dt_s: g1_model::CONTROL_DT_S,
-        tau_s,
-        term_names,
-        frames: Vec::new(),
-    });
-    while done < episodes && rounds < episodes.div_ceil(n) + 1 {
-        rounds += 1;
-        finished.iter_mut().for_each(|f| *f = None);
-        env.reset_all()?;
-        let mut traces: Vec<QTrace> = vec![Vec::new(); n];
-        for step in 0..max_steps {
-            env.observations_into(&mut obs);
-            let now = step as f64 * g1_model::CONTROL_DT_S;
-            let acting = match run.after {
-                Some((after, switch_s)) if now + 1e-9 >= switch_s => after,
-                _ => policy,
-            };
-            let a = acting.act(&obs, n, d)?;
-            let out = env.step(&a)?;
-            if rounds == 1
-                && finished[0].is_none()
-                && !(out.terminated[0] || out.truncated[0])
-                && let (Some(r), Some(world)) = (rollout.as_mut(), env.world(0))
-            {
-                record_frame(r, &env, world.data().qpos(), &out, k_terms);
-            }
-            if run.record_q {
-                for (i, trace) in traces.iter_mut().enumerate() {
-                    if finished[i].is_none()
-                        && !(out.terminated[i] || out.truncated[i])
-                        && let Some(s) = env.robot_state(i)
-                    {
-                        trace.push(s.q_rad);
-                    }
-                }
-            }
-            let t = (step + 1) as f64 * g1_model::CONTROL_DT_S;
-            let before_tau = tau_s.is_none_or(|tau| t <= tau + 1e-9);
-            for (i, f) in finished.iter().enumerate() {
-                if f.is_none() {
-                    if before_tau {
-                        for m in 0..4 {
-                            sq[m] += out.errors[i][m];
-                            rew[m] += out.terms[i][m];
-                        }
-                        tracked_steps += 1.0;
-                    }
-                    for (s, v) in task_sums
-                        .iter_mut()
-                        .zip(&out.task_terms[i * k_terms..(i + 1) * k_terms])
-                    {
-                        *s += v;
-                    }
-                    task_reward_sum += f64::from(out.task_rewards[i]);
-                    task_steps += 1.0;
-                }
-            }
-            // Episodes end in env order within a step; map them back by their flags.
-            let mut ended = out.episodes.into_iter();
-            for (i, f) in finished.iter_mut().enumerate() {
-                if out.terminated[i] || out.truncated[i] {
-                    let e = ended.next();
-                    if f.is_none() {
-                        *f = e;
-                    }
-                }
-            }
-            if finished.iter().all(Option::is_some) {
-                break;
-            }
-        }
-        for (e, trace) in finished.iter().zip(traces) {
-            if let Some(e) = e
-                && done < episodes
-            {
-                results.push(e.clone());
-                if run.record_q {
-                    q_traces.push(trace);
-                }
-                done += 1;
-            }
-        }
-    }
-    let count = results.len().max(1) as f64;
-    let rate = |f: &dyn Fn(&trainer::env::Episode) -> bool| {
-        results.iter().filter(|e| f(e)).count() as f64 / count
-    };
-    let lost: Vec<f64> = results
-        .iter()
-        .filter(|e| e.terminated)
-        .map(|e| e.end_t_s)
-        .collect();
-    let task = cfg.task()?;
-    let events = task::Event::ALL
-        .into_iter()
-        .filter(|e| e.task() == task)
-        .map(|e| (e.name().to_string(), rate(&|ep| ep.task.latched(e))))
-        .collect();
-    let report = EvalReport {
-        checkpoint: label.into(),
-        task: task.name().into(),
-        episodes: results.len(),
-        tau_s,
-        horizon_s: horizon,
-        survival_rate: rate(&|e| !e.terminated),
-        reached_tau_rate: rate(&|e| {
-            !e.terminated || tau_s.is_none_or(|tau| e.end_t_s + 1e-9 >= tau)
-        }),
-        success_rate: rate(&|e| e.succeeded),
-        events,
-        candidate: candidate.as_ref().map(|c| c.name.clone()),
-        task_reward: task_reward_sum / task_steps.max(1.0),
-        task_return: results.iter().map(|e| e.task_ret).sum::<f64>() / count,
-        task_terms: candidate
-            .iter()
-            .flat_map(|c| c.terms.iter())
-            .zip(&task_sums)
-            .map(|(t, s)| TermReport {
-                name: t.name.clone(),
-                weight: t.weight,
-                mean: s / task_steps.max(1.0),
-            })
-            .collect(),
-        rms_errors: sq.map(|s| (s / tracked_steps.max(1.0)).sqrt()),
-        term_rewards: rew.map(|r| r / tracked_steps.max(1.0)),
-        mean_return: results.iter().map(|e| e.ret).sum::<f64>() / count,
-        mean_time_lost_s: (!lost.is_empty()).then(|| lost.iter().sum::<f64>() / lost.len() as f64),
-        first_time_lost_s: lost.iter().copied().reduce(f64::min),
-        reference_duration_s: duration,
-        physics: tracking.physics.settings(),
-    };
-    Ok((report, q_traces, rollout))
-}
-
-/// One control step of world 0 into `rollout`: its `qpos`, the reference at the episode's time
-/// (the ghost; none past the reference's end) and the step's reward terms.
-fn record_frame(
-    rollout: &mut render::Rollout,
-    env: &TrackingEnv,
-    qpos: &[f64],
-    out: &trainer::env::StepOut,
-    k_terms: usize,
-) {
-    let Some(t_s) = env.episode_time_s(0) else {
-        return;
-    };
-    let reference = env.reference();
-    let reference_qpos = (t_s <= reference.duration_s() + 1e-9).then(|| {
-        let r = reference.sample(t_s);
-        render::rollout::robot_qpos(r.pelvis_in_world_m, r.pelvis_quat_wxyz, &r.q_rad)
-    });
-    let terms = out.terms[0]
-        .iter()
-        .copied()
-        .chain(out.task_terms[..k_terms].iter().copied())
-        .chain(std::iter::once(f64::from(out.task_rewards[0])))
-        .collect();
-    if rollout.frames.last().is_some_and(|f| f.t_s >= t_s) {
-        return;
-    }
-    rollout.frames.push(render::Frame {
-        t_s,
-        qpos: qpos.to_vec(),
-        reference_qpos,
-        terms,
-    });
-}
+pub use trainer::evaluate::{EvalPolicy, EvalReport, EvalRun, QTrace, evaluate, evaluate_with};
 
 /// Print an evaluation report.
 pub fn print_report(r: &EvalReport) {
@@ -803,6 +467,12 @@ pub fn print_report(r: &EvalReport) {
             "  terminated               never (reference {:.2} s)",
             r.reference_duration_s
         ),
+    }
+    for t in &r.terminations {
+        println!(
+            "    by {:<22} {:>4} episodes, at {:.2} s on average, first at {:.2} s",
+            t.rule, t.episodes, t.mean_s, t.first_s
+        );
     }
 }
 
@@ -925,7 +595,10 @@ pub(crate) fn eval_setup(a: &EvalArgs) -> Result<EvalSetup> {
     }
     let mut policy = match (scripted, untrained) {
         (Some("zero"), _) => EvalPolicy::Zero,
-        (Some(other), _) => bail!("unknown scripted policy `{other}` (known: zero)"),
+        (Some("reference"), _) => EvalPolicy::Reference(
+            g1_model::contract::Layout::with_reference(cfg.task()?, cfg.tracking.reference_block),
+        ),
+        (Some(other), _) => bail!("unknown scripted policy `{other}` (known: zero, reference)"),
         (None, Some(seed)) => EvalPolicy::Net(Box::new(Policy::new(
             cfg.policy.clone(),
             seed.parse().context("untrained:SEED")?,

@@ -195,10 +195,172 @@ pub struct TrainConfig {
     /// The spec's candidate whose terms are evaluated and logged (name; default the first).
     #[serde(default)]
     pub candidate: Option<String>,
+    /// Evaluate from the first frame every this many iterations (and at the end) into
+    /// `eval.csv` and `eval.png`; 0: never (older files).
+    #[serde(default)]
+    pub eval_every: usize,
+    /// Episodes of each in-run evaluation (on the fixed evaluation seeds).
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: usize,
+    /// Stop the stage once its training wall time (collection and update, in-run evaluations
+    /// excluded) reaches this many seconds, even before `iterations` (none: older files).
+    #[serde(default)]
+    pub max_wall_s: Option<f64>,
+}
+
+fn default_eval_episodes() -> usize {
+    32
 }
 
 fn default_reward_scale() -> f64 {
     g1_model::CONTROL_DT_S
+}
+
+/// One setting of the recipe with which the public G1 trackers hold real motions
+/// (`../shared/tracking-recipe.md`), applied to a stage's configuration by
+/// [`Lever::apply`]; `trainer track --recipe` takes a list of them, so each is measured on
+/// its own against the rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Lever {
+    /// The trackers' terminations: anchor height, projected gravity, end-effector height; no
+    /// horizontal test ([`crate::tracking::AnchorTerminations::TRACKERS`]).
+    Terminations,
+    /// The body-relative tracking reward with action-rate and joint-limit penalties
+    /// ([`crate::tracking::BodyReward::TRACKERS`]).
+    Reward,
+    /// Initial action std 1.0 and an entropy bonus of 0.005.
+    Exploration,
+    /// Adam at 1e-3 adapted to a KL of 0.01 per minibatch (rsl_rl's rule).
+    AdaptiveLr,
+    /// 512 worlds × 24 steps per iteration, 5 epochs × 4 minibatches.
+    Batch,
+    /// Root pose and velocity noise at every reset, joints ±0.1 rad.
+    StartNoise,
+    /// The ELU MLP actor 512-256-128 (and critic of the same widths).
+    Mlp,
+    /// The asymmetric critic: it also sees the bodies relative to the anchor.
+    Critic,
+    /// The richer reference block: the reference's joint positions and velocities and its
+    /// root orientation (layout version 3).
+    RichReference,
+}
+
+impl Lever {
+    /// Every lever, in the order they are listed.
+    pub const ALL: [Lever; 9] = [
+        Lever::Terminations,
+        Lever::Reward,
+        Lever::Exploration,
+        Lever::AdaptiveLr,
+        Lever::Batch,
+        Lever::StartNoise,
+        Lever::Mlp,
+        Lever::Critic,
+        Lever::RichReference,
+    ];
+
+    /// Apply the lever to a configuration (levers commute, except that `critic` after `mlp`
+    /// and `mlp` after `critic` give the same network, and `exploration` sets the std of
+    /// whichever network is in place).
+    pub fn apply(self, cfg: &mut TrainConfig) {
+        use crate::tracking::{AnchorTerminations, BodyReward, StartNoise};
+        match self {
+            Lever::Terminations => {
+                cfg.tracking.terminations =
+                    crate::env::Terminations::Anchor(AnchorTerminations::TRACKERS)
+            }
+            Lever::Reward => {
+                cfg.tracking.reward_terms = crate::env::RewardTerms::Body(BodyReward::TRACKERS)
+            }
+            Lever::Exploration => {
+                cfg.policy.init_log_std = 0.0;
+                cfg.ppo.entropy_coef = 0.005;
+            }
+            Lever::AdaptiveLr => {
+                cfg.ppo.learning_rate = 1e-3;
+                cfg.ppo.schedule = ppo::LrSchedule::AdaptiveKl {
+                    target_kl: 0.01,
+                    min_lr: 1e-5,
+                    max_lr: 1e-2,
+                };
+            }
+            Lever::Batch => {
+                cfg.n_envs = 512;
+                cfg.rollout_steps = 24;
+                cfg.ppo.epochs = 5;
+                cfg.ppo.minibatches = 4;
+            }
+            Lever::StartNoise => {
+                cfg.tracking.start_noise = StartNoise::TRACKERS;
+                cfg.tracking.reset_noise_rad = 0.1;
+            }
+            Lever::Mlp => {
+                let extra = cfg.policy.critic_extra_dim;
+                let std = cfg.policy.init_log_std;
+                let reference_dim = cfg.policy.reference_dim;
+                let task = cfg.policy.task().unwrap_or(Task::Flat);
+                cfg.policy = PolicyConfig {
+                    init_log_std: std,
+                    reference_dim,
+                    ..PolicyConfig::mlp(task, extra)
+                };
+            }
+            Lever::Critic => {
+                cfg.policy.critic_extra_dim = crate::tracking::CRITIC_EXTRA_DIM;
+                cfg.tracking.critic_extra = true;
+            }
+            Lever::RichReference => {
+                cfg.tracking.reference_block = g1_model::contract::ReferenceBlock::Rich;
+                cfg.policy.reference_dim = g1_model::contract::RICH_REFERENCE_DIM;
+            }
+        }
+    }
+
+    /// Parse `all`, `none`, or a comma list of lever names, each optionally prefixed by `-`
+    /// to remove it from what came before (`all,-reward`).
+    pub fn parse_list(s: &str) -> std::result::Result<Vec<Lever>, String> {
+        use clap::ValueEnum;
+        let mut out: Vec<Lever> = Vec::new();
+        for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            match part {
+                "all" => out = Lever::ALL.to_vec(),
+                "none" => out.clear(),
+                _ => {
+                    let (remove, name) = match part.strip_prefix('-') {
+                        Some(n) => (true, n),
+                        None => (false, part),
+                    };
+                    let lever = Lever::from_str(name, false).map_err(|_| {
+                        format!(
+                            "unknown lever `{name}` (known: all, none, {})",
+                            Lever::ALL.map(|l| l.name()).join(", ")
+                        )
+                    })?;
+                    out.retain(|l| *l != lever);
+                    if !remove {
+                        out.push(lever);
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// The lever's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Lever::Terminations => "terminations",
+            Lever::Reward => "reward",
+            Lever::Exploration => "exploration",
+            Lever::AdaptiveLr => "adaptive-lr",
+            Lever::Batch => "batch",
+            Lever::StartNoise => "start-noise",
+            Lever::Mlp => "mlp",
+            Lever::Critic => "critic",
+            Lever::RichReference => "rich-reference",
+        }
+    }
 }
 
 /// The small network: 32-d tokens, 2 layers, 2 heads, a [256, 128] head.
@@ -295,6 +457,9 @@ impl TrainConfig {
             reward_scale: default_reward_scale(),
             spec: None,
             candidate: None,
+            eval_every: if preset == Preset::Tiny { 0 } else { 25 },
+            eval_episodes: default_eval_episodes(),
+            max_wall_s: None,
         }
     }
 
@@ -363,6 +528,12 @@ impl TrainConfig {
         at_least_one("rollout_steps", self.rollout_steps)?;
         at_least_one("iterations", self.iterations)?;
         at_least_one("checkpoint_every", self.checkpoint_every)?;
+        at_least_one("eval_episodes", self.eval_episodes)?;
+        if let Some(w) = self.max_wall_s
+            && !(w.is_finite() && w > 0.0)
+        {
+            return Err(format!("max_wall_s = {w} must be a finite number > 0"));
+        }
         if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
             return Err(format!(
                 "reward_scale = {} must be a finite number > 0",
@@ -382,6 +553,14 @@ impl TrainConfig {
             return Err(format!(
                 "policy.task is {}, the run (`task`) is for {task}",
                 self.policy.task
+            ));
+        }
+        if self.policy.reference_dim != self.tracking.reference_block.dim() {
+            return Err(format!(
+                "policy.reference_dim is {}, tracking.reference_block `{}` has {}",
+                self.policy.reference_dim,
+                self.tracking.reference_block.name(),
+                self.tracking.reference_block.dim()
             ));
         }
         if let Some(spec) = &self.spec {
@@ -507,6 +686,8 @@ pub fn cuda_libtorch_linked() -> bool {
 pub struct Batch<'a> {
     /// Raw observations.
     pub obs: &'a [f32],
+    /// The asymmetric critic's privileged blocks, `[N, critic_extra_dim]` (empty if none).
+    pub critic: &'a [f32],
     /// Sampled actions.
     pub actions: &'a [f32],
     /// Their log-probabilities under the collecting policy.
@@ -560,6 +741,15 @@ pub fn ppo_update(
     };
     let put = |v: &[f32]| Tensor::from_slice(v).to_device(dev);
     let obs_all = put(batch.obs).view([total as i64, d as i64]);
+    let cd = batch.critic.len() / total;
+    if batch.critic.len() != total * cd || cd != policy.config.critic_extra_dim {
+        return Err(TrainError::Invalid(format!(
+            "update batch: {} privileged critic values for {total} samples, the critic reads {}",
+            batch.critic.len(),
+            policy.config.critic_extra_dim
+        )));
+    }
+    let crit_all = critic_tensor(batch.critic, total, cd, dev);
     let act_all = put(batch.actions).view([total as i64, a as i64]);
     let logp_all = put(batch.logp);
     let val_all = put(batch.values);
@@ -576,7 +766,10 @@ pub fn ppo_update(
             let new_logp =
                 ppo::gaussian_log_prob(&mean, &policy.log_std, &act_all.index_select(0, &idx));
             let entropy = ppo::gaussian_entropy(&policy.log_std);
-            let new_v = policy.value(&o);
+            let new_v = policy.value(
+                &o,
+                crit_all.as_ref().map(|c| c.index_select(0, &idx)).as_ref(),
+            )?;
             let terms = ppo::ppo_loss(
                 &new_logp,
                 &logp_all.index_select(0, &idx),
@@ -619,6 +812,15 @@ pub fn ppo_update(
         sums: acc,
         minibatches: count,
         learning_rate: lr,
+    })
+}
+
+/// The critic's privileged block as a `[n, cd]` tensor on `dev` (`None` when `cd` is 0).
+fn critic_tensor(rows: &[f32], n: usize, cd: usize, dev: tch::Device) -> Option<Tensor> {
+    (cd > 0).then(|| {
+        Tensor::from_slice(rows)
+            .view([n as i64, cd as i64])
+            .to_device(dev)
     })
 }
 
@@ -674,6 +876,19 @@ pub struct Metrics {
     pub network_s: f64,
     /// PPO update time, s.
     pub update_s: f64,
+    /// Training wall time of this stage so far (collection and update, resumes included,
+    /// in-run evaluations excluded), s.
+    #[serde(default)]
+    pub wall_s: f64,
+    /// Mean per-step value of every tracking term, in the environment's
+    /// `tracking_term_names` order (the method's four, or the body reward's kernels and
+    /// penalties).
+    #[serde(default)]
+    pub tracking_terms: Vec<f64>,
+    /// Fraction of the finished episodes in which each termination rule fired, in
+    /// [`crate::env::Rule::ALL`] order.
+    #[serde(default)]
+    pub ended_by: Vec<f64>,
 }
 
 /// CSV header of [`Metrics`] before the task columns.
@@ -681,12 +896,22 @@ pub const METRICS_HEADER: &str = "iteration,env_steps,mean_reward,episode_return
 
 /// The whole CSV header: [`METRICS_HEADER`], then `task_reward,success_rate` and one
 /// `task.<name>` column per term of the logged candidate (terms are data, so the columns are
-/// too).
-pub fn metrics_header(term_names: &[String]) -> String {
+/// too), then `wall_s`, one `track.<name>` column per tracking term and one `end.<rule>` column
+/// per termination rule (the share of the iteration's finished episodes it ended).
+pub fn metrics_header(term_names: &[String], tracking_names: &[&str]) -> String {
     let mut h = format!("{METRICS_HEADER},task_reward,success_rate");
     for n in term_names {
         h.push_str(",task.");
         h.push_str(n);
+    }
+    h.push_str(",wall_s");
+    for n in tracking_names {
+        h.push_str(",track.");
+        h.push_str(n);
+    }
+    for r in crate::env::Rule::ALL {
+        h.push_str(",end.");
+        h.push_str(r.name());
     }
     h
 }
@@ -719,7 +944,16 @@ impl Metrics {
             self.success_rate,
         ];
         let mut s = format!("{},{}", self.iteration, self.env_steps);
-        for x in v.iter().chain(&self.task_terms) {
+        let ended: Vec<f64> = (0..crate::env::Rule::ALL.len())
+            .map(|k| self.ended_by.get(k).copied().unwrap_or(0.0))
+            .collect();
+        for x in v
+            .iter()
+            .chain(&self.task_terms)
+            .chain(std::iter::once(&self.wall_s))
+            .chain(&self.tracking_terms)
+            .chain(&ended)
+        {
             s.push(',');
             s.push_str(&format!("{x}"));
         }
@@ -742,6 +976,37 @@ struct Progress {
     /// The start states of a state-pool stage (empty otherwise).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     start_pool: Vec<crate::env::StartState>,
+    /// Training wall time so far, s (older files: 0).
+    #[serde(default)]
+    wall_s: f64,
+    /// The in-run evaluations so far (older files: none).
+    #[serde(default)]
+    evals: Vec<EvalPoint>,
+}
+
+/// One in-run evaluation: the policy after `iteration`, from the first frame on the fixed
+/// evaluation seeds (one point of the run's learning curves, `eval.csv` and `eval.png`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Iteration evaluated.
+    pub iteration: usize,
+    /// Env steps trained so far.
+    pub env_steps: u64,
+    /// Training wall time so far, s.
+    pub wall_s: f64,
+    /// Episodes evaluated.
+    pub episodes: usize,
+    /// Share that ran the whole reference without a termination.
+    pub survival: f64,
+    /// Mean episode time at the end of the terminated episodes (tracking lost), s; the
+    /// reference's duration if none ended.
+    pub lost_mean_s: f64,
+    /// Earliest such time, s (the duration if none ended).
+    pub lost_first_s: f64,
+    /// Mean undiscounted tracking return.
+    pub mean_return: f64,
+    /// Episodes each termination rule ended, in [`crate::env::Rule::ALL`] order.
+    pub ended_by: Vec<usize>,
 }
 
 /// A training stage in memory.
@@ -848,6 +1113,8 @@ impl Trainer {
             metrics: Vec::new(),
             start_failures: Vec::new(),
             start_pool: Vec::new(),
+            wall_s: 0.0,
+            evals: Vec::new(),
         };
         Ok(Trainer {
             cfg,
@@ -861,6 +1128,55 @@ impl Trainer {
     /// Iterations done in this stage.
     pub fn iteration(&self) -> usize {
         self.progress.iteration
+    }
+
+    /// Whether the stage's wall-time budget ([`TrainConfig::max_wall_s`]) is spent.
+    pub fn out_of_time(&self) -> bool {
+        self.cfg
+            .max_wall_s
+            .is_some_and(|w| self.progress.wall_s >= w)
+    }
+
+    /// The in-run evaluations so far.
+    pub fn evals(&self) -> &[EvalPoint] {
+        &self.progress.evals
+    }
+
+    /// Evaluate the current policy from the first frame on the evaluation seeds
+    /// ([`crate::evaluate`], never released, `eval_episodes` episodes) and record the point.
+    pub fn evaluate_now(&mut self) -> Result<&EvalPoint> {
+        let copy = Policy::from_checkpoint(&self.policy.to_checkpoint()?)?;
+        let policy = crate::evaluate::EvalPolicy::Net(Box::new(copy));
+        let mut cfg = self.cfg.clone();
+        // The in-run curve follows the reference to its end (the tracker's measure), in the
+        // run's own scene; its return is the tracking return.
+        cfg.tracking.reward = crate::env::RewardMode::Tracking;
+        let r = crate::evaluate::evaluate(&policy, &cfg, cfg.eval_episodes, "in-run", None)?;
+        let duration = r.reference_duration_s;
+        let point = EvalPoint {
+            iteration: self.progress.iteration,
+            env_steps: self.progress.env_steps,
+            wall_s: self.progress.wall_s,
+            episodes: r.episodes,
+            survival: r.survival_rate,
+            lost_mean_s: r.mean_time_lost_s.unwrap_or(duration),
+            lost_first_s: r.first_time_lost_s.unwrap_or(duration),
+            mean_return: r.mean_return,
+            ended_by: crate::env::Rule::ALL
+                .iter()
+                .map(|rule| {
+                    r.terminations
+                        .iter()
+                        .find(|t| t.rule == rule.name())
+                        .map_or(0, |t| t.episodes)
+                })
+                .collect(),
+        };
+        self.progress.evals.push(point);
+        self.progress
+            .evals
+            .last()
+            .ok_or_else(|| TrainError::Invalid("no evaluation".into()))
     }
 
     /// The metrics so far.
@@ -892,6 +1208,11 @@ impl Trainer {
         let mut rew_buf = vec![0f32; t_len * n];
         let mut done_buf = vec![false; t_len * n];
         let mut obs = Vec::with_capacity(n * d);
+        let cd = self.env.critic_dim();
+        let mut crit_buf = vec![0f32; t_len * n * cd];
+        let mut crit = Vec::with_capacity(n * cd);
+        let kd = self.env.tracking_term_names().len();
+        let mut detail_sum = vec![0.0f64; kd];
         let mut noise = vec![0f32; n * a];
         let (mut env_s, mut net_s, mut physics_thread_s) = (0.0, 0.0, 0.0);
         let mut raw_reward_sum = 0.0f64;
@@ -904,13 +1225,21 @@ impl Trainer {
         for t in 0..t_len {
             self.env.observations_into(&mut obs);
             obs_buf[t * n * d..(t + 1) * n * d].copy_from_slice(&obs);
+            self.env.critic_into(&mut crit);
+            crit_buf[t * n * cd..(t + 1) * n * cd].copy_from_slice(&crit);
             let tick = Instant::now();
             // One batched forward pass over all worlds, on the policy's device.
             let obs_t = Tensor::from_slice(&obs)
                 .view([n as i64, d as i64])
                 .to_device(dev);
-            let (mean, value) =
-                tch::no_grad(|| (self.policy.actor_mean(&obs_t), self.policy.value(&obs_t)));
+            let crit_t = critic_tensor(&crit, n, cd, dev);
+            let (mean, value) = tch::no_grad(|| {
+                (
+                    self.policy.actor_mean(&obs_t),
+                    self.policy.value(&obs_t, crit_t.as_ref()),
+                )
+            });
+            let value = value?;
             standard_normal(&mut rng_for(self.cfg.seed, it, t), &mut noise);
             let noise_t = Tensor::from_slice(&noise)
                 .view([n as i64, a as i64])
@@ -940,13 +1269,19 @@ impl Trainer {
                     .iter()
                     .flat_map(|&i| out.final_obs[i * d..(i + 1) * d].iter().copied())
                     .collect();
+                let crows: Vec<f32> = truncated
+                    .iter()
+                    .flat_map(|&i| out.final_critic[i * cd..(i + 1) * cd].iter().copied())
+                    .collect();
+                let crows_t = critic_tensor(&crows, truncated.len(), cd, dev);
                 let v = tch::no_grad(|| {
                     self.policy.value(
                         &Tensor::from_slice(&rows)
                             .view([truncated.len() as i64, d as i64])
                             .to_device(dev),
+                        crows_t.as_ref(),
                     )
-                });
+                })?;
                 let v = Vec::<f32>::try_from(v.to_device(Cpu))?;
                 for (k, &i) in truncated.iter().enumerate() {
                     rewards[i] += (gamma * f64::from(v[k])) as f32;
@@ -959,6 +1294,12 @@ impl Trainer {
                 for (sum, term) in term_sum.iter_mut().zip(out.terms[i]) {
                     *sum += term;
                 }
+                for (sum, v) in detail_sum
+                    .iter_mut()
+                    .zip(&out.term_detail[i * kd..(i + 1) * kd])
+                {
+                    *sum += v;
+                }
                 task_reward_sum += f64::from(out.task_rewards[i]);
                 for (sum, v) in task_term_sum
                     .iter_mut()
@@ -970,15 +1311,18 @@ impl Trainer {
             episodes.extend(out.episodes);
         }
         self.env.observations_into(&mut obs);
+        self.env.critic_into(&mut crit);
         let tick = Instant::now();
+        let crit_t = critic_tensor(&crit, n, cd, dev);
         let last_values = Vec::<f32>::try_from(
             tch::no_grad(|| {
                 self.policy.value(
                     &Tensor::from_slice(&obs)
                         .view([n as i64, d as i64])
                         .to_device(dev),
+                    crit_t.as_ref(),
                 )
-            })
+            })?
             .to_device(Cpu),
         )?;
         net_s += tick.elapsed().as_secs_f64();
@@ -1008,6 +1352,7 @@ impl Trainer {
         let total = t_len * n;
         let batch = Batch {
             obs: &obs_buf,
+            critic: &crit_buf,
             actions: &act_buf,
             logp: &logp_buf,
             values: &val_buf,
@@ -1035,6 +1380,17 @@ impl Trainer {
         self.policy.norm.update(&obs_buf)?;
         self.policy.refresh_norm();
         let update_s = update.elapsed().as_secs_f64();
+        self.progress.wall_s += collect_s + update_s;
+        let ended_by: Vec<f64> = crate::env::Rule::ALL
+            .iter()
+            .map(|r| {
+                episodes
+                    .iter()
+                    .filter(|e: &&crate::env::Episode| e.terminated && e.rules.has(*r))
+                    .count() as f64
+                    / episodes.len().max(1) as f64
+            })
+            .collect();
 
         let steps = (t_len * n) as u64;
         self.progress.iteration = it;
@@ -1067,6 +1423,9 @@ impl Trainer {
             physics_thread_s,
             network_s: net_s,
             update_s,
+            wall_s: self.progress.wall_s,
+            tracking_terms: detail_sum.iter().map(|s| s / total as f64).collect(),
+            ended_by,
         };
         self.progress.metrics.push(m);
         self.progress
@@ -1279,8 +1638,13 @@ impl RunDir {
 }
 
 /// Write the metrics CSV and the curves PNG.
-pub fn write_metrics(run: &RunDir, metrics: &[Metrics], term_names: &[String]) -> Result<()> {
-    let mut s = metrics_header(term_names);
+pub fn write_metrics(
+    run: &RunDir,
+    metrics: &[Metrics],
+    term_names: &[String],
+    tracking_names: &[&str],
+) -> Result<()> {
+    let mut s = metrics_header(term_names, tracking_names);
     s.push('\n');
     for m in metrics {
         s.push_str(&m.csv_row());
@@ -1378,7 +1742,12 @@ pub fn save(run: &RunDir, t: &Trainer) -> Result<()> {
     let path = run.checkpoint(t.iteration());
     write_atomic(&path, &ck.to_bytes()?)?;
     write_atomic(&run.resume(), &t.resume_bytes()?)?;
-    write_metrics(run, t.metrics(), t.env.task_term_names())
+    write_metrics(
+        run,
+        t.metrics(),
+        t.env.task_term_names(),
+        &t.env.tracking_term_names(),
+    )
 }
 
 /// Load a run's reference.
@@ -1434,17 +1803,119 @@ pub fn run_stage_from(
         write_atomic(&run.config(), json.as_bytes())?;
         Trainer::with_start_pool(cfg, reference, init, pool)?
     };
-    while trainer.iteration() < trainer.cfg.iterations {
+    while trainer.iteration() < trainer.cfg.iterations && !trainer.out_of_time() {
         trainer.iterate()?;
         if let Some(m) = trainer.metrics().last() {
             on_iteration(m, &trainer.cfg);
         }
         let it = trainer.iteration();
-        if it % trainer.cfg.checkpoint_every.max(1) == 0 || it == trainer.cfg.iterations {
+        let last = it == trainer.cfg.iterations || trainer.out_of_time();
+        let every = trainer.cfg.eval_every;
+        if every > 0 && (it % every == 0 || last) {
+            trainer.evaluate_now()?;
+            write_evals(run, &trainer.progress.evals)?;
+        }
+        if it % trainer.cfg.checkpoint_every.max(1) == 0 || last {
             save(run, &trainer)?;
         }
     }
     Ok(trainer)
+}
+
+/// Write the in-run evaluations as `eval.csv` and `eval.png` (survival and tracking-lost time
+/// against training wall time and env steps, and the share each termination rule ended).
+pub fn write_evals(run: &RunDir, evals: &[EvalPoint]) -> Result<()> {
+    let mut s = String::from(
+        "iteration,env_steps,wall_s,episodes,survival,lost_mean_s,lost_first_s,mean_return",
+    );
+    for r in crate::env::Rule::ALL {
+        s.push_str(",end.");
+        s.push_str(r.name());
+    }
+    s.push('\n');
+    for e in evals {
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{},{}",
+            e.iteration,
+            e.env_steps,
+            e.wall_s,
+            e.episodes,
+            e.survival,
+            e.lost_mean_s,
+            e.lost_first_s,
+            e.mean_return
+        ));
+        for k in 0..crate::env::Rule::ALL.len() {
+            s.push_str(&format!(",{}", e.ended_by.get(k).copied().unwrap_or(0)));
+        }
+        s.push('\n');
+    }
+    let csv = run.path.join("eval.csv");
+    write_atomic(&csv, s.as_bytes())?;
+    let png = run.path.join("eval.png");
+    let pts = |f: &dyn Fn(&EvalPoint) -> f64| -> Vec<(f64, f64)> {
+        evals.iter().map(|e| (e.wall_s / 60.0, f(e))).collect()
+    };
+    let series = |name: &str, points: Vec<(f64, f64)>, color: usize| plot::Series {
+        name: name.into(),
+        points,
+        color: plot::PALETTE[color % plot::PALETTE.len()],
+    };
+    let rules: Vec<plot::Series> = crate::env::Rule::ALL
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| {
+            evals
+                .iter()
+                .any(|e| e.ended_by.get(*k).copied().unwrap_or(0) > 0)
+        })
+        .map(|(k, r)| {
+            series(
+                r.name(),
+                pts(&move |e: &EvalPoint| {
+                    e.ended_by.get(k).copied().unwrap_or(0) as f64 / e.episodes.max(1) as f64
+                }),
+                k,
+            )
+        })
+        .collect();
+    let charts = vec![
+        plot::Chart {
+            title: "Survival from the first frame".into(),
+            x_label: "training wall time, min".into(),
+            y_label: "share of episodes".into(),
+            series: vec![series("survival", pts(&|e| e.survival), 0)],
+        },
+        plot::Chart {
+            title: "Tracking lost at (terminated episodes)".into(),
+            x_label: "training wall time, min".into(),
+            y_label: "episode time, s".into(),
+            series: vec![
+                series("mean", pts(&|e| e.lost_mean_s), 1),
+                series("first", pts(&|e| e.lost_first_s), 2),
+            ],
+        },
+        plot::Chart {
+            title: "Episodes ended by each rule".into(),
+            x_label: "training wall time, min".into(),
+            y_label: "share of episodes".into(),
+            series: rules,
+        },
+        plot::Chart {
+            title: "Survival against env steps".into(),
+            x_label: "env steps, millions".into(),
+            y_label: "share of episodes".into(),
+            series: vec![series(
+                "survival",
+                evals
+                    .iter()
+                    .map(|e| (e.env_steps as f64 / 1e6, e.survival))
+                    .collect(),
+                0,
+            )],
+        },
+    ];
+    plot::line_charts(&png, &charts, 2).map_err(|e| file_err(&png, e))
 }
 
 /// Flatten the policy's parameters (tests compare iterates bit for bit).
@@ -1459,6 +1930,96 @@ pub fn parameter_bits(policy: &Policy) -> Result<Vec<u32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn levers_parse_apply_and_validate_and_unknown_ones_are_named() {
+        assert_eq!(Lever::parse_list("all").unwrap(), Lever::ALL.to_vec());
+        assert_eq!(Lever::parse_list("none").unwrap(), Vec::<Lever>::new());
+        assert_eq!(
+            Lever::parse_list("all,-reward,-critic").unwrap().len(),
+            Lever::ALL.len() - 2
+        );
+        assert_eq!(
+            Lever::parse_list("mlp, rich-reference").unwrap(),
+            vec![Lever::Mlp, Lever::RichReference]
+        );
+        let e = Lever::parse_list("all,-rewards").unwrap_err();
+        assert!(
+            e.contains("unknown lever `rewards`") && e.contains("rich-reference"),
+            "{e}"
+        );
+        let base = TrainConfig::preset(Preset::Small, Stage::Track, Task::BoxJump, Path::new("x"));
+        for lever in Lever::ALL {
+            let mut cfg = base.clone();
+            lever.apply(&mut cfg);
+            assert_ne!(cfg, base, "{lever:?} changes the configuration");
+            cfg.validate(10.0)
+                .unwrap_or_else(|e| panic!("{lever:?}: {e}"));
+        }
+        let mut all = base.clone();
+        for lever in Lever::ALL {
+            lever.apply(&mut all);
+        }
+        all.validate(10.0).expect("every lever together");
+        assert_eq!(all.policy.arch, policy_export::config::Arch::Mlp);
+        assert_eq!(
+            all.policy.reference_dim,
+            g1_model::contract::RICH_REFERENCE_DIM
+        );
+        assert_eq!(
+            all.policy.critic_extra_dim,
+            crate::tracking::CRITIC_EXTRA_DIM
+        );
+        assert!(all.tracking.critic_extra);
+        // A network that does not read the environment's reference block is refused by name.
+        let mut bad = base.clone();
+        bad.tracking.reference_block = g1_model::contract::ReferenceBlock::Rich;
+        let e = bad.validate(10.0).unwrap_err();
+        assert!(e.contains("policy.reference_dim"), "{e}");
+    }
+
+    /// A run folder's `config.json` written before the recipe's settings existed loads with the
+    /// method's values for them; a bad value in one of them is refused naming it.
+    #[test]
+    fn an_older_run_config_loads_with_the_method_settings_and_bad_new_fields_are_named() {
+        let cfg = TrainConfig::preset(Preset::Small, Stage::Track, Task::BoxJump, Path::new("x"));
+        let mut v = serde_json::to_value(&cfg).unwrap();
+        let o = v.as_object_mut().unwrap();
+        for k in ["eval_every", "eval_episodes", "max_wall_s"] {
+            assert!(o.remove(k).is_some(), "{k}");
+        }
+        let t = o["tracking"].as_object_mut().unwrap();
+        for k in [
+            "reward_terms",
+            "terminations",
+            "start_noise",
+            "critic_extra",
+            "reference_block",
+        ] {
+            assert!(t.remove(k).is_some(), "{k}");
+        }
+        let p = o["policy"].as_object_mut().unwrap();
+        for k in ["arch", "critic_extra_dim"] {
+            assert!(p.remove(k).is_some(), "{k}");
+        }
+        let old: TrainConfig = serde_json::from_value(v.clone()).expect("an older config loads");
+        assert_eq!(old.tracking, cfg.tracking);
+        assert_eq!(old.policy, cfg.policy);
+        assert_eq!(old.eval_every, 0, "older runs had no in-run evaluation");
+        let mut bad = v.clone();
+        bad["tracking"]["reference_block"] = "richer".into();
+        let e = serde_json::from_value::<TrainConfig>(bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown reference block `richer`"), "{e}");
+        let mut bad = v;
+        bad["tracking"]["terminations"] =
+            serde_json::json!({"kind": "anchor", "anchor_height_m": 0.25});
+        let e = serde_json::from_value::<TrainConfig>(bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("gravity_z"), "{e}");
+    }
 
     /// Every preset of every stage, with and without each task's bundled spec, is valid, and
     /// each bad value is refused naming its field.
