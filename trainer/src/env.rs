@@ -378,6 +378,11 @@ pub struct TrackingConfig {
     /// Noise on the start state's root at each reset (older run files, and `paper`: none).
     #[serde(default)]
     pub start_noise: StartNoise,
+    /// Where episodes that follow the reference to its end time out instead, s (`None`: the
+    /// reference's end; older run files): the current end of a clip curriculum
+    /// ([`crate::train::Curriculum`]). Reference-state inits start before it.
+    #[serde(default)]
+    pub horizon_s: Option<f64>,
     /// The observation's reference block (older run files, and `paper`: the method's 18
     /// values; the policy's `reference_dim` must match it).
     #[serde(default, with = "reference_serde")]
@@ -411,6 +416,7 @@ impl Default for TrackingConfig {
             start_noise: StartNoise::NONE,
             critic_extra: false,
             reference_block: ReferenceBlock::Method,
+            horizon_s: None,
         }
     }
 }
@@ -483,6 +489,13 @@ impl TrackingConfig {
             }
         }
         self.start_noise.validate()?;
+        if let Some(h) = self.horizon_s
+            && !(h.is_finite() && h > g1_model::CONTROL_DT_S)
+        {
+            return Err(format!(
+                "tracking.horizon_s = {h} must be longer than one control period"
+            ));
+        }
         Ok(())
     }
 }
@@ -982,6 +995,12 @@ impl TrackingEnv {
         &self.sh.cfg
     }
 
+    /// Move the time-out of episodes that follow the reference to its end (a clip curriculum's
+    /// promotion): episodes now running keep going and end at the new horizon.
+    pub fn set_horizon_s(&mut self, horizon_s: Option<f64>) {
+        self.sh.cfg.horizon_s = horizon_s;
+    }
+
     /// Change the reset mode (the fine-tuning stage resets at the first frame only).
     pub fn set_reset_mode(&mut self, reset: ResetMode) {
         self.sh.cfg.reset = reset;
@@ -1330,8 +1349,14 @@ fn tau_of(slot: &Slot, sh: &Shared) -> f64 {
 fn horizon_of(slot: &Slot, sh: &Shared) -> f64 {
     match slot.ep.tau_s {
         Some(tau) => tau + sh.cfg.after_release_s,
-        None => sh.reference.duration_s(),
+        None => reference_end(sh),
     }
+}
+
+/// The end of the followed reference: its duration, or the curriculum's horizon before it.
+fn reference_end(sh: &Shared) -> f64 {
+    let d = sh.reference.duration_s();
+    sh.cfg.horizon_s.map_or(d, |h| h.min(d))
 }
 
 fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
@@ -1378,7 +1403,10 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
         ResetMode::ReferenceStateInit | ResetMode::AdaptiveStateInit => {
             // Frames of the usable prefix (up to τ) from which at least one control step
             // remains before the release.
-            let prefix = slot.ep.tau_s.map_or(duration, |tau| tau.min(duration));
+            let prefix = slot
+                .ep
+                .tau_s
+                .map_or(reference_end(sh), |tau| tau.min(duration));
             let last = ((cfg.rsi_prefix.clamp(0.0, 1.0) * prefix - g1_model::CONTROL_DT_S)
                 * reference.fps)
                 .floor()

@@ -255,7 +255,9 @@ pub fn evaluate_with(
         reset_noise_rad: EVAL_JOINT_NOISE_RAD,
         ..cfg.tracking
     };
-    let horizon = tau_s.map_or(duration, |t| t + after);
+    // Followed to its end: the reference's, or a clip curriculum's current horizon.
+    let end = cfg.tracking.horizon_s.map_or(duration, |h| h.min(duration));
+    let horizon = tau_s.map_or(end, |t| t + after);
     let candidate = cfg.reward_candidate()?;
     let n = episodes.clamp(1, 256);
     let env_scene = cfg.scene()?;

@@ -565,6 +565,9 @@ pub(crate) fn eval_setup(a: &EvalArgs) -> Result<EvalSetup> {
     if let Some(p) = &a.physics {
         cfg.tracking.physics = g1_model::mjcf::Physics::parse(p).map_err(anyhow::Error::msg)?;
     }
+    // `trainer eval` follows the whole reference, whatever horizon a clip curriculum had
+    // reached when the run folder was written.
+    cfg.tracking.horizon_s = None;
     let reference = train::load_reference(&cfg)?;
     if let Some(spec) = spec {
         if spec.task() != cfg.task()? {

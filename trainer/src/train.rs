@@ -206,6 +206,43 @@ pub struct TrainConfig {
     /// excluded) reaches this many seconds, even before `iterations` (none: older files).
     #[serde(default)]
     pub max_wall_s: Option<f64>,
+    /// A clip curriculum: episodes end at a horizon that grows as the in-run evaluations pass
+    /// (none: the whole reference from the start; older files).
+    #[serde(default)]
+    pub curriculum: Option<Curriculum>,
+}
+
+/// The clip curriculum of a tracking stage: episodes (and reference-state inits) are limited to
+/// the reference's first `start_s`, and every in-run evaluation whose first-frame survival up
+/// to that horizon reaches `promote_survival` moves the horizon `step_s` further, until it is
+/// the whole reference. Chosen (measured in the README): a tracker holds the first second of
+/// the real clip from the first frame within minutes, and each half second added after it is a
+/// short continuation, whereas the whole prefix from the start spends most of its samples on
+/// phases the policy cannot yet reach from the first frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Curriculum {
+    /// The first horizon, s.
+    pub start_s: f64,
+    /// How far each promotion moves it, s.
+    pub step_s: f64,
+    /// First-frame survival up to the horizon that promotes.
+    pub promote_survival: f64,
+}
+
+impl Curriculum {
+    /// One second, then half a second per evaluation at 80 % survival.
+    pub const DEFAULT: Curriculum = Curriculum {
+        start_s: 1.0,
+        step_s: 0.5,
+        promote_survival: 0.8,
+    };
+
+    /// The horizon after `horizon_s` for a reference of `duration_s` (at most its end, where
+    /// the curriculum is complete).
+    pub fn next(&self, horizon_s: f64, duration_s: f64) -> f64 {
+        (horizon_s + self.step_s).min(duration_s)
+    }
 }
 
 fn default_eval_episodes() -> usize {
@@ -244,11 +281,15 @@ pub enum Lever {
     /// The richer reference block: the reference's joint positions and velocities and its
     /// root orientation (layout version 3).
     RichReference,
+    /// The clip curriculum ([`Curriculum::DEFAULT`]): the first second, then half a second
+    /// more at every in-run evaluation that holds 80 % from the first frame (not the trackers':
+    /// tracc's, for small budgets).
+    Curriculum,
 }
 
 impl Lever {
     /// Every lever, in the order they are listed.
-    pub const ALL: [Lever; 9] = [
+    pub const ALL: [Lever; 10] = [
         Lever::Terminations,
         Lever::Reward,
         Lever::Exploration,
@@ -258,6 +299,7 @@ impl Lever {
         Lever::Mlp,
         Lever::Critic,
         Lever::RichReference,
+        Lever::Curriculum,
     ];
 
     /// Apply the lever to a configuration (levers commute, except that `critic` after `mlp`
@@ -314,6 +356,12 @@ impl Lever {
                 cfg.tracking.reference_block = g1_model::contract::ReferenceBlock::Rich;
                 cfg.policy.reference_dim = g1_model::contract::RICH_REFERENCE_DIM;
             }
+            Lever::Curriculum => {
+                cfg.curriculum = Some(Curriculum::DEFAULT);
+                if cfg.eval_every == 0 {
+                    cfg.eval_every = 25;
+                }
+            }
         }
     }
 
@@ -359,6 +407,7 @@ impl Lever {
             Lever::Mlp => "mlp",
             Lever::Critic => "critic",
             Lever::RichReference => "rich-reference",
+            Lever::Curriculum => "curriculum",
         }
     }
 }
@@ -460,6 +509,7 @@ impl TrainConfig {
             eval_every: if preset == Preset::Tiny { 0 } else { 25 },
             eval_episodes: default_eval_episodes(),
             max_wall_s: None,
+            curriculum: None,
         }
     }
 
@@ -533,6 +583,23 @@ impl TrainConfig {
             && !(w.is_finite() && w > 0.0)
         {
             return Err(format!("max_wall_s = {w} must be a finite number > 0"));
+        }
+        if let Some(c) = &self.curriculum {
+            if !(c.start_s.is_finite() && c.start_s > g1_model::CONTROL_DT_S) {
+                return Err(format!("curriculum.start_s = {} must be longer than one control period", c.start_s));
+            }
+            if !(c.step_s.is_finite() && c.step_s > 0.0) {
+                return Err(format!("curriculum.step_s = {} must be > 0", c.step_s));
+            }
+            if !(c.promote_survival > 0.0 && c.promote_survival <= 1.0) {
+                return Err(format!(
+                    "curriculum.promote_survival = {} must lie in (0, 1]",
+                    c.promote_survival
+                ));
+            }
+            if self.eval_every == 0 {
+                return Err("curriculum: needs in-run evaluations (eval_every > 0) to promote".into());
+            }
         }
         if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
             return Err(format!(
@@ -994,6 +1061,10 @@ pub struct EvalPoint {
     pub env_steps: u64,
     /// Training wall time so far, s.
     pub wall_s: f64,
+    /// How far the episodes ran: the reference's end, or a clip curriculum's horizon, s
+    /// (older files: 0).
+    #[serde(default)]
+    pub horizon_s: f64,
     /// Episodes evaluated.
     pub episodes: usize,
     /// Share that ran the whole reference without a termination.
@@ -1063,11 +1134,18 @@ impl Trainer {
 
     /// As [`Trainer::new`], with the start states of a [`ResetMode::StatePool`] stage.
     pub fn with_start_pool(
-        cfg: TrainConfig,
+        mut cfg: TrainConfig,
         reference: Reference,
         init: Option<Policy>,
         pool: Vec<crate::env::StartState>,
     ) -> Result<Trainer> {
+        // A clip curriculum starts at its first horizon (a resumed run carries its own; the
+        // horizon is the reference's end once it is complete).
+        if let Some(c) = cfg.curriculum
+            && cfg.tracking.horizon_s.is_none()
+        {
+            cfg.tracking.horizon_s = Some(c.start_s.min(reference.duration_s()));
+        }
         cfg.validate(reference.duration_s())
             .map_err(|e| TrainError::Invalid(format!("config: {e}")))?;
         tch::set_num_threads(cfg.torch_threads as i32);
@@ -1152,11 +1230,13 @@ impl Trainer {
         // run's own scene; its return is the tracking return.
         cfg.tracking.reward = crate::env::RewardMode::Tracking;
         let r = crate::evaluate::evaluate(&policy, &cfg, cfg.eval_episodes, "in-run", None)?;
-        let duration = r.reference_duration_s;
+        // Episodes that were not terminated ran to the horizon.
+        let duration = r.horizon_s;
         let point = EvalPoint {
             iteration: self.progress.iteration,
             env_steps: self.progress.env_steps,
             wall_s: self.progress.wall_s,
+            horizon_s: r.horizon_s,
             episodes: r.episodes,
             survival: r.survival_rate,
             lost_mean_s: r.mean_time_lost_s.unwrap_or(duration),
@@ -1172,11 +1252,25 @@ impl Trainer {
                 })
                 .collect(),
         };
+        let survival = point.survival;
         self.progress.evals.push(point);
+        // The clip curriculum: promote on a passing evaluation.
+        if let (Some(c), Some(h)) = (self.cfg.curriculum, self.cfg.tracking.horizon_s)
+            && survival >= c.promote_survival
+        {
+            let next = Some(c.next(h, self.env.reference().duration_s()));
+            self.cfg.tracking.horizon_s = next;
+            self.env.set_horizon_s(next);
+        }
         self.progress
             .evals
             .last()
             .ok_or_else(|| TrainError::Invalid("no evaluation".into()))
+    }
+
+    /// The clip curriculum's current horizon, s (`None`: no curriculum; the whole reference).
+    pub fn horizon_s(&self) -> Option<f64> {
+        self.cfg.tracking.horizon_s
     }
 
     /// The metrics so far.
@@ -1826,7 +1920,7 @@ pub fn run_stage_from(
 /// against training wall time and env steps, and the share each termination rule ended).
 pub fn write_evals(run: &RunDir, evals: &[EvalPoint]) -> Result<()> {
     let mut s = String::from(
-        "iteration,env_steps,wall_s,episodes,survival,lost_mean_s,lost_first_s,mean_return",
+        "iteration,env_steps,wall_s,horizon_s,episodes,survival,lost_mean_s,lost_first_s,mean_return",
     );
     for r in crate::env::Rule::ALL {
         s.push_str(",end.");
@@ -1835,10 +1929,11 @@ pub fn write_evals(run: &RunDir, evals: &[EvalPoint]) -> Result<()> {
     s.push('\n');
     for e in evals {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{}",
             e.iteration,
             e.env_steps,
             e.wall_s,
+            e.horizon_s,
             e.episodes,
             e.survival,
             e.lost_mean_s,
@@ -1893,6 +1988,7 @@ pub fn write_evals(run: &RunDir, evals: &[EvalPoint]) -> Result<()> {
             series: vec![
                 series("mean", pts(&|e| e.lost_mean_s), 1),
                 series("first", pts(&|e| e.lost_first_s), 2),
+                series("horizon", pts(&|e| e.horizon_s), 3),
             ],
         },
         plot::Chart {
