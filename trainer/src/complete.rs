@@ -180,6 +180,7 @@ pub fn stage_config(
         reward: stage.reward(),
         release: ReleaseTime::Uniform { min_s, max_s },
         after_release_s: spec.after_release_s(),
+        horizon_s: None,
         ..prev.tracking
     };
     cfg.spec = Some(spec);

@@ -378,8 +378,8 @@ pub struct TrackingConfig {
     /// Noise on the start state's root at each reset (older run files, and `paper`: none).
     #[serde(default)]
     pub start_noise: StartNoise,
-    /// Where episodes that follow the reference to its end time out instead, s (`None`: the
-    /// reference's end; older run files): the current end of a clip curriculum
+    /// Where episodes time out at the latest, s (`None`: at the reference's end or τ + the
+    /// post-release time; older run files): the current end of a clip curriculum
     /// ([`crate::train::Curriculum`]). Reference-state inits start before it.
     #[serde(default)]
     pub horizon_s: Option<f64>,
@@ -1347,16 +1347,11 @@ fn tau_of(slot: &Slot, sh: &Shared) -> f64 {
 
 /// The episode's end: τ + the post-release time, or the reference's end if never released.
 fn horizon_of(slot: &Slot, sh: &Shared) -> f64 {
-    match slot.ep.tau_s {
+    let end = match slot.ep.tau_s {
         Some(tau) => tau + sh.cfg.after_release_s,
-        None => reference_end(sh),
-    }
-}
-
-/// The end of the followed reference: its duration, or the curriculum's horizon before it.
-fn reference_end(sh: &Shared) -> f64 {
-    let d = sh.reference.duration_s();
-    sh.cfg.horizon_s.map_or(d, |h| h.min(d))
+        None => sh.reference.duration_s(),
+    };
+    sh.cfg.horizon_s.map_or(end, |h| h.min(end))
 }
 
 fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
@@ -1403,10 +1398,8 @@ fn begin_episode(w: &mut World, slot: &mut Slot, sh: &Shared) -> Result<()> {
         ResetMode::ReferenceStateInit | ResetMode::AdaptiveStateInit => {
             // Frames of the usable prefix (up to τ) from which at least one control step
             // remains before the release.
-            let prefix = slot
-                .ep
-                .tau_s
-                .map_or(reference_end(sh), |tau| tau.min(duration));
+            let prefix = slot.ep.tau_s.map_or(duration, |tau| tau.min(duration));
+            let prefix = cfg.horizon_s.map_or(prefix, |h| h.min(prefix));
             let last = ((cfg.rsi_prefix.clamp(0.0, 1.0) * prefix - g1_model::CONTROL_DT_S)
                 * reference.fps)
                 .floor()
@@ -1785,6 +1778,54 @@ mod tests {
             assert_eq!(got.has(Rule::EndEffectorHeight), fires, "{d}: {got:?}");
             assert!(!got.has(Rule::PelvisBelow) && !got.has(Rule::PelvisDistance));
             assert!(rules_of(&cfg, &m, &f, false).is_empty(), "released: {d}");
+        }
+    }
+
+    #[test]
+    fn episodes_time_out_at_the_curriculum_horizon_and_start_before_it() {
+        let r = crouch();
+        let cfg = TrackingConfig {
+            horizon_s: Some(0.5),
+            ..lenient()
+        };
+        let mut env = TrackingEnv::new(Task::Flat, r, cfg, 2, 1, 3).unwrap();
+        env.reset_all().unwrap();
+        let zero = vec![0f32; 2 * ACTION_DIM];
+        let mut ended = Vec::new();
+        for _ in 0..40 {
+            ended.extend(env.step(&zero).unwrap().episodes);
+        }
+        assert!(!ended.is_empty());
+        for e in &ended {
+            assert!(
+                !e.terminated && e.end_t_s <= 0.5 + 1e-9 && e.end_t_s > 0.45,
+                "{e:?}"
+            );
+        }
+        // Moved on: episodes now run to the new horizon.
+        env.set_horizon_s(Some(0.8));
+        env.reset_all().unwrap();
+        let mut ended = Vec::new();
+        for _ in 0..30 {
+            ended.extend(env.step(&zero).unwrap().episodes);
+        }
+        assert!(!ended.is_empty());
+        assert!(
+            ended
+                .iter()
+                .all(|e| !e.terminated && e.end_t_s > 0.75 && e.end_t_s <= 0.8 + 1e-9),
+            "{ended:?}"
+        );
+        // Reference-state inits start before the horizon.
+        let cfg = TrackingConfig {
+            horizon_s: Some(0.5),
+            reset: ResetMode::ReferenceStateInit,
+            ..lenient()
+        };
+        let mut env = TrackingEnv::new(Task::Flat, crouch(), cfg, 16, 1, 4).unwrap();
+        env.reset_all().unwrap();
+        for i in 0..16 {
+            assert!(env.episode_time_s(i).unwrap() < 0.5, "{i}");
         }
     }
 

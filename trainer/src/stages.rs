@@ -390,6 +390,7 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
         &prev.reference,
     );
     cfg.n_envs = prev.n_envs;
+    cfg.policy = prev.policy.clone();
     cfg.rollout_steps = prev.rollout_steps;
     cfg.eval_every = prev.eval_every;
     cfg.eval_episodes = prev.eval_episodes;
@@ -401,6 +402,8 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
     };
     cfg.tracking = trainer::env::TrackingConfig {
         reset: ResetMode::FirstFrame,
+        // From the first frame over the whole reference: the tracker's curriculum is over.
+        horizon_s: None,
         ..prev.tracking
     };
     cfg.spec = prev.spec.clone();

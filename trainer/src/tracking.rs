@@ -248,6 +248,16 @@ impl BodyReward {
         soft_limit: 0.9,
     };
 
+    /// tracc's: the trackers' kernels and joint-limit penalty with the action-rate penalty a
+    /// tenth of theirs (0.002 per unit of `‖Δa‖²`). Measured on the real clip: under the
+    /// exploration noise of a fresh policy `‖Δa‖²` is about 44–58 per step, so their 0.02
+    /// costs more than the kernels pay (mean reward −0.77 per step), and with episodes that end
+    /// on a termination the policy learned to end them (lost at 0.17 s after 60 iterations).
+    pub const TRACC: BodyReward = BodyReward {
+        action_rate: 0.1 / 5.0 / 10.0,
+        ..BodyReward::TRACKERS
+    };
+
     /// The six kernels, in [`BODY_TERMS`] order.
     pub fn kernels(&self) -> [Kernel; 6] {
         [

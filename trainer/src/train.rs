@@ -113,10 +113,10 @@ impl Stage {
     pub fn iterations(self, preset: Preset) -> usize {
         match (preset, self) {
             (Preset::Tiny, _) => 3,
-            (Preset::Small, Stage::Track) => 700,
-            (Preset::Small, Stage::FinetuneStart) => 250,
-            (Preset::Small, Stage::SelectReward) => 140,
-            (Preset::Small, _) => 700,
+            (Preset::Small | Preset::SmallMethod, Stage::Track) => 700,
+            (Preset::Small | Preset::SmallMethod, Stage::FinetuneStart) => 250,
+            (Preset::Small | Preset::SmallMethod, Stage::SelectReward) => 140,
+            (Preset::Small | Preset::SmallMethod, _) => 700,
             (Preset::Paper, Stage::Track) => 1500,
             (Preset::Paper, Stage::FinetuneStart) => 800,
             (Preset::Paper, Stage::SelectReward) => 300,
@@ -141,9 +141,15 @@ impl Stage {
 pub enum Preset {
     /// For tests: a handful of worlds, a tiny network, a few iterations.
     Tiny,
-    /// Learns on 2 cores in under half an hour: 64 worlds, a small transformer, 700 (+ 250)
-    /// iterations.
+    /// Learns on 2 cores: the trackers' recipe as measured best at this scale
+    /// ([`TrainConfig::small_recipe`]: 128 worlds, the ELU MLP with an asymmetric critic, the
+    /// richer reference block, the trackers' terminations, reward and start noise, a clip
+    /// curriculum), 700 (+ 250) iterations.
     Small,
+    /// The `small` budget with the method's settings, as `small` was before the recipe (64
+    /// worlds, a small transformer, the method's reward and terminations): the baseline of the
+    /// recipe's measurements.
+    SmallMethod,
     /// The method's budget: 4,096 worlds, the paper network, 1,500 (+ 800) iterations.
     Paper,
 }
@@ -242,6 +248,16 @@ impl Curriculum {
     /// the curriculum is complete).
     pub fn next(&self, horizon_s: f64, duration_s: f64) -> f64 {
         (horizon_s + self.step_s).min(duration_s)
+    }
+
+    /// The horizon after an in-run evaluation with first-frame `survival` up to `horizon_s`:
+    /// one step further if it passed, else unchanged.
+    pub fn after_evaluation(&self, horizon_s: f64, survival: f64, duration_s: f64) -> f64 {
+        if survival >= self.promote_survival {
+            self.next(horizon_s, duration_s)
+        } else {
+            horizon_s
+        }
     }
 }
 
@@ -457,7 +473,7 @@ impl TrainConfig {
                 },
                 8,
             ),
-            Preset::Small => (
+            Preset::Small | Preset::SmallMethod => (
                 64,
                 stage.iterations(preset),
                 small_policy(task),
@@ -478,7 +494,7 @@ impl TrainConfig {
                 32,
             ),
         };
-        TrainConfig {
+        let mut cfg = TrainConfig {
             stage,
             preset,
             task: task.name().into(),
@@ -510,6 +526,54 @@ impl TrainConfig {
             eval_episodes: default_eval_episodes(),
             max_wall_s: None,
             curriculum: None,
+        };
+        if preset == Preset::Small {
+            cfg.small_recipe();
+        }
+        cfg
+    }
+
+    /// The `small` preset's recipe on top of the method's settings at that budget, each value
+    /// measured on the first 2.5 s of the real clip against the one before it (README,
+    /// "Learning that works on two cores"):
+    /// - the trackers' anchor terminations (no horizontal test: an upright robot that lags is
+    ///   not ended, so stepping is learned), their body-relative reward with the action-rate
+    ///   penalty a tenth of theirs ([`crate::tracking::BodyReward::TRACC`]: theirs made the
+    ///   reward negative under exploration noise and the policy learned to end its episodes),
+    ///   their root start noise and ±0.1 rad joint noise;
+    /// - the ELU MLP 512-256-128 with the asymmetric critic, and the richer reference block
+    ///   (the reference's joints in the observation);
+    /// - 128 worlds × 32 steps with 6 epochs × 8 minibatches and a fixed 3e-4 (the trackers'
+    ///   512 × 24 with 5 × 4 at a KL-adapted 1e-3 spent a sample 14× less and the adapted rate
+    ///   sat at its floor), an initial action std of 0.5 (their 1.0 tipped the robot over
+    ///   within half a second of every start) and their entropy bonus 0.005;
+    /// - the clip curriculum ([`Curriculum::DEFAULT`]).
+    pub fn small_recipe(&mut self) {
+        for lever in [
+            Lever::Terminations,
+            Lever::Reward,
+            Lever::StartNoise,
+            Lever::Mlp,
+            Lever::Critic,
+            Lever::RichReference,
+            Lever::Curriculum,
+        ] {
+            lever.apply(self);
+        }
+        self.tracking.reward_terms =
+            crate::env::RewardTerms::Body(crate::tracking::BodyReward::TRACC);
+        self.n_envs = 128;
+        self.rollout_steps = 32;
+        self.ppo.epochs = 6;
+        self.ppo.minibatches = 8;
+        self.ppo.learning_rate = 3e-4;
+        self.ppo.schedule = ppo::LrSchedule::Fixed;
+        self.ppo.entropy_coef = 0.005;
+        self.policy.init_log_std = 0.5f64.ln();
+        // The curriculum is the tracker's (reference-state inits); the later stages start from
+        // the first frame and follow the whole reference or the release window.
+        if self.stage != Stage::Track {
+            self.curriculum = None;
         }
     }
 
@@ -586,7 +650,10 @@ impl TrainConfig {
         }
         if let Some(c) = &self.curriculum {
             if !(c.start_s.is_finite() && c.start_s > g1_model::CONTROL_DT_S) {
-                return Err(format!("curriculum.start_s = {} must be longer than one control period", c.start_s));
+                return Err(format!(
+                    "curriculum.start_s = {} must be longer than one control period",
+                    c.start_s
+                ));
             }
             if !(c.step_s.is_finite() && c.step_s > 0.0) {
                 return Err(format!("curriculum.step_s = {} must be > 0", c.step_s));
@@ -598,7 +665,9 @@ impl TrainConfig {
                 ));
             }
             if self.eval_every == 0 {
-                return Err("curriculum: needs in-run evaluations (eval_every > 0) to promote".into());
+                return Err(
+                    "curriculum: needs in-run evaluations (eval_every > 0) to promote".into(),
+                );
             }
         }
         if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
@@ -1255,10 +1324,8 @@ impl Trainer {
         let survival = point.survival;
         self.progress.evals.push(point);
         // The clip curriculum: promote on a passing evaluation.
-        if let (Some(c), Some(h)) = (self.cfg.curriculum, self.cfg.tracking.horizon_s)
-            && survival >= c.promote_survival
-        {
-            let next = Some(c.next(h, self.env.reference().duration_s()));
+        if let (Some(c), Some(h)) = (self.cfg.curriculum, self.cfg.tracking.horizon_s) {
+            let next = Some(c.after_evaluation(h, survival, self.env.reference().duration_s()));
             self.cfg.tracking.horizon_s = next;
             self.env.set_horizon_s(next);
         }
@@ -2028,6 +2095,52 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_curriculum_promotes_on_a_passing_evaluation_and_stops_at_the_reference_end() {
+        let c = Curriculum::DEFAULT;
+        assert_eq!(
+            c.after_evaluation(1.0, 0.79, 2.5),
+            1.0,
+            "below the bar: unchanged"
+        );
+        assert_eq!(c.after_evaluation(1.0, 0.8, 2.5), 1.5);
+        assert_eq!(c.after_evaluation(2.0, 1.0, 2.5), 2.5);
+        assert_eq!(c.after_evaluation(2.5, 1.0, 2.5), 2.5, "complete");
+        // A run starts at the first horizon, not at the reference's end.
+        let reference = motion::synthetic::crouch(2.0, 0.1, 30.0).expect("crouch");
+        let dir = std::env::temp_dir().join(format!("tracc-curriculum-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("crouch.ref");
+        reference.save(&path).unwrap();
+        let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, &path);
+        cfg.curriculum = Some(c);
+        assert!(cfg.validate(2.0).unwrap_err().contains("eval_every"));
+        cfg.eval_every = 1;
+        cfg.eval_episodes = 2;
+        let mut t = Trainer::new(cfg, reference, None).expect("trainer");
+        assert_eq!(t.horizon_s(), Some(1.0));
+        t.iterate().expect("iterate");
+        // An untrained tiny policy holds the crouch's first second (its 10 cm are slow): the
+        // evaluation runs to the horizon and promotes it.
+        let p = t.evaluate_now().expect("evaluation").clone();
+        assert_eq!(p.horizon_s, 1.0, "evaluated up to the horizon");
+        assert_eq!(p.survival, 1.0, "{p:?}");
+        assert_eq!(t.horizon_s(), Some(1.5));
+        assert_eq!(
+            t.env.config().horizon_s,
+            Some(1.5),
+            "the worlds' horizon moved too"
+        );
+        // The next evaluation runs to 1.5 s and moves on only if it holds.
+        let p = t.evaluate_now().expect("evaluation").clone();
+        assert_eq!(p.horizon_s, 1.5);
+        assert_eq!(
+            t.horizon_s(),
+            Some(c.after_evaluation(1.5, p.survival, 2.0))
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn levers_parse_apply_and_validate_and_unknown_ones_are_named() {
         assert_eq!(Lever::parse_list("all").unwrap(), Lever::ALL.to_vec());
         assert_eq!(Lever::parse_list("none").unwrap(), Vec::<Lever>::new());
@@ -2044,7 +2157,12 @@ mod tests {
             e.contains("unknown lever `rewards`") && e.contains("rich-reference"),
             "{e}"
         );
-        let base = TrainConfig::preset(Preset::Small, Stage::Track, Task::BoxJump, Path::new("x"));
+        let base = TrainConfig::preset(
+            Preset::SmallMethod,
+            Stage::Track,
+            Task::BoxJump,
+            Path::new("x"),
+        );
         for lever in Lever::ALL {
             let mut cfg = base.clone();
             lever.apply(&mut cfg);
@@ -2078,7 +2196,12 @@ mod tests {
     /// method's values for them; a bad value in one of them is refused naming it.
     #[test]
     fn an_older_run_config_loads_with_the_method_settings_and_bad_new_fields_are_named() {
-        let cfg = TrainConfig::preset(Preset::Small, Stage::Track, Task::BoxJump, Path::new("x"));
+        let cfg = TrainConfig::preset(
+            Preset::SmallMethod,
+            Stage::Track,
+            Task::BoxJump,
+            Path::new("x"),
+        );
         let mut v = serde_json::to_value(&cfg).unwrap();
         let o = v.as_object_mut().unwrap();
         for k in ["eval_every", "eval_episodes", "max_wall_s"] {
@@ -2122,7 +2245,12 @@ mod tests {
     #[test]
     fn presets_validate_and_each_bad_field_is_named() {
         let reference = Path::new("unused.ref");
-        for preset in [Preset::Tiny, Preset::Small, Preset::Paper] {
+        for preset in [
+            Preset::Tiny,
+            Preset::Small,
+            Preset::SmallMethod,
+            Preset::Paper,
+        ] {
             for stage in [Stage::Track, Stage::FinetuneStart] {
                 let cfg = TrainConfig::preset(preset, stage, Task::Flat, reference);
                 cfg.validate(10.0)
@@ -2461,7 +2589,16 @@ mod tests {
             .iter()
             .map(|t| format!("task.{}", t.name))
             .collect();
-        assert_eq!(&header[header.len() - names.len()..], names.as_slice());
+        let task_cols: Vec<String> = header
+            .iter()
+            .filter(|h| h.starts_with("task."))
+            .map(|h| h.to_string())
+            .collect();
+        assert_eq!(task_cols, names);
+        // Then the wall time, every tracking term and every termination rule, named.
+        let track: Vec<&&str> = header.iter().filter(|h| h.starts_with("track.")).collect();
+        assert_eq!(track.len(), crate::env::TERMS.len());
+        assert!(header.contains(&"wall_s") && header.contains(&"end.anchor_height"));
         assert!(header.contains(&"task_reward") && header.contains(&"success_rate"));
         let row: Vec<f64> = lines
             .next()
