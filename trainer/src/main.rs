@@ -63,9 +63,9 @@ enum Cmd {
         /// Output folder (scene MJCF and a per-control-step CSV trace).
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
-        /// Fraction of the `small` preset's iterations the demo's pipeline trains (0.5: about
-        /// 15 minutes in all on 2 cores).
-        #[arg(long, default_value_t = 0.5, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
+        /// Fraction of the `small` preset's iterations the demo's pipeline trains (0.2: with
+        /// the excerpt's 5-minute tracker, about 15 minutes in all on 2 cores).
+        #[arg(long, default_value_t = 0.2, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
         budget: f64,
         /// Only the stand: skip the pipeline.
         #[arg(long)]
@@ -153,6 +153,7 @@ fn main() -> Result<()> {
             if no_pipeline {
                 return Ok(());
             }
+            demo_excerpt(&out)?;
             demo_pipeline(task, budget, &out)
         }
         Cmd::Scene { task, output } => {
@@ -201,28 +202,123 @@ fn main() -> Result<()> {
     }
 }
 
-/// The demo's last step: the whole method on the retargeted reference at a fraction of the
+/// The excerpt of the retargeted clip the demo's tracker holds, s: the part of the real clip a
+/// tracker learns to hold from the first frame in a few minutes on 2 cores (measured: 100 % of
+/// 32 episodes after 4.4 min, README "Learning that works on two cores").
+const DEMO_EXCERPT_S: f64 = 1.0;
+
+/// Minutes of training the demo gives its tracker of the excerpt.
+const DEMO_EXCERPT_MINUTES: f64 = 5.0;
+
+/// The demo's tracker: the `small` recipe on the first [`DEMO_EXCERPT_S`] of the retargeted
+/// clip (flat ground), for [`DEMO_EXCERPT_MINUTES`] of training, then judged from the first
+/// frame and drawn: `out/excerpt/` with its curves, `eval.json`, `video.mp4`, `frame.png` and
+/// `player.html`, and a verdict line (`verdict.txt`) that says whether the excerpt is held.
+fn demo_excerpt(out: &std::path::Path) -> Result<()> {
+    let reference = out.join("reference.ref");
+    if !reference.is_file() {
+        println!("tracc demo: no retargeted clip; the excerpt's tracker is skipped");
+        return Ok(());
+    }
+    let run = out.join("excerpt");
+    let minutes = DEMO_EXCERPT_MINUTES;
+    println!(
+        "\ntracc demo: a tracker for the first {DEMO_EXCERPT_S} s of the retargeted clip (the small recipe, {minutes:.0} min of training)"
+    );
+    stages::track(&stages::TrackArgs {
+        task: Some(Task::Flat),
+        spec: None,
+        release: None,
+        reference: reference.display().to_string(),
+        preset: trainer::train::Preset::Small,
+        out: run.clone(),
+        iterations: None,
+        envs: None,
+        threads: None,
+        seed: None,
+        config: None,
+        clip: Some(DEMO_EXCERPT_S),
+        reset: None,
+        physics: None,
+        device: None,
+        init_from: None,
+        dry_run: false,
+        domain_randomization: None,
+        recipe: None,
+        minutes: Some(minutes),
+        eval_every: Some(20),
+        eval_episodes: None,
+    })?;
+    let checkpoint = trainer::train::RunDir { path: run.clone() }
+        .latest_checkpoint()
+        .context("the excerpt's tracker wrote no checkpoint")?;
+    let eval = stages::EvalArgs {
+        checkpoint: checkpoint.display().to_string(),
+        episodes: 32,
+        reference: None,
+        run: Some(run.clone()),
+        spec: None,
+        candidate: None,
+        tau: None,
+        task: None,
+        preset: trainer::train::Preset::Small,
+        json: Some(run.join("eval.json")),
+        physics: None,
+        device: None,
+        html: Some(run.join("player.html")),
+    };
+    stages::eval(&eval)?;
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json"))?)?;
+    let survival = report["survival_rate"].as_f64().unwrap_or(0.0);
+    let held = (survival * 32.0).round() as usize;
+    let verdict = if survival >= 0.9 {
+        "held"
+    } else if survival > 0.0 {
+        "held in part"
+    } else {
+        "not held"
+    };
+    let line = format!(
+        "the first {DEMO_EXCERPT_S} s of the real attempt {verdict} from the first frame: {held} of 32 episodes ({:.0} % survival)",
+        100.0 * survival
+    );
+    std::fs::write(run.join("verdict.txt"), format!("{line}\n"))?;
+    println!("tracc demo: {line}");
+    let drawn = show::run(&show::RenderArgs {
+        eval: stages::EvalArgs {
+            episodes: 1,
+            json: None,
+            html: None,
+            ..eval
+        },
+        out: run.clone(),
+        width: 640,
+        height: 480,
+        frames: false,
+        every: 1,
+        no_ghost: false,
+        format: show::FormatArg::Auto,
+        gl: mujoco::render::GlBackend::Any,
+    });
+    if let Err(e) = drawn {
+        println!("tracc demo: the excerpt's clip was not drawn: {e:#}");
+    }
+    Ok(())
+}
+
+/// The demo's last step: the whole method on the task's synthetic attempt at a fraction of the
 /// `small` budget (`out/pipeline`), ending in the exported `unified.onnx` with τ* in it, which
 /// `cargo xtask demo` then drives in the runtime's simulated loop and replays.
 fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
-    let reference = out.join("reference.ref");
-    let Some(spec) = task::TaskSpec::bundled(task) else {
+    if task::TaskSpec::bundled(task).is_none() {
         println!("tracc demo: the {task} scene has no task spec; the pipeline is skipped");
         return Ok(());
-    };
-    // The retargeted clip when it fits the spec's window, else the task's synthetic attempt
-    // (the BVH clip used without ../shared may be shorter than the window).
-    let fits = reference.is_file()
-        && motion::Reference::load(&reference)
-            .is_ok_and(|r| spec.validate_for_clip(r.duration_s()).is_ok());
-    let input = if fits {
-        reference.display().to_string()
-    } else {
-        println!(
-            "tracc demo: no retargeted reference that fits the {task} spec's window; the pipeline runs on the synthetic attempt"
-        );
-        "synthetic".to_string()
-    };
+    }
+    // The task's keyframed attempt: the one clip that suits the task (the bundled real clip is
+    // a tennis player stepping and turning, not a failed box jump; its excerpt is the tracker's
+    // demonstration above).
+    let input = "synthetic".to_string();
     println!("\ntracc demo: the pipeline on {input} ({budget} of the small budget)");
     pipeline::run(&pipeline::PipelineArgs {
         input,

@@ -40,7 +40,7 @@ pub struct TrackArgs {
     /// Override the preset's number of worlds.
     #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub envs: Option<usize>,
-    /// Physics threads (default: all cores).
+    /// Threads for the physics and for libtorch (default: all cores).
     #[arg(long, value_parser = g1_model::flags::positive_usize)]
     pub threads: Option<usize>,
     /// Seed (default 0, or the `--config` file's).
@@ -324,7 +324,10 @@ pub fn track(a: &TrackArgs) -> Result<()> {
         cfg.n_envs = n;
     }
     if let Some(n) = a.threads {
+        // The run's cores: physics and libtorch alike (libtorch's pool spins when it shares
+        // cores, so two runs side by side each get their own).
         cfg.threads = n;
+        cfg.torch_threads = n;
     }
     if let Some(seed) = a.seed {
         cfg.seed = seed;
