@@ -472,7 +472,7 @@ mod tests {
             m.check()
                 .unwrap_err()
                 .to_string()
-                .contains("layout version differs: file has 3")
+                .contains("layout version differs: file has 4")
         );
         let mut m = PolicyMetadata::for_task(Task::Football, None, None);
         m.kp[3] += 1.0;

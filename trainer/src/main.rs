@@ -23,6 +23,7 @@ mod bench_physics;
 mod bench_render;
 mod bench_retarget;
 mod bench_update;
+mod compare;
 mod complete;
 mod dry_run;
 mod pipeline;
@@ -123,6 +124,9 @@ enum Cmd {
     /// folder (or a single run folder): reference, retarget quality, training curves, reward
     /// candidates, the release-time sweep and τ*, the ablations, the rendered clip.
     Report(report::Args),
+    /// The in-run evaluations of several runs side by side: one figure (survival, tracking-lost
+    /// time, curriculum horizon against training wall time) and a table at a common wall time.
+    Compare(compare::CompareArgs),
     /// Write a freshly initialised policy checkpoint (the method's network) for a task.
     Init {
         /// Task: flat, kick-target, football, backflip, box-jump, handstand or log-walk.
@@ -181,6 +185,7 @@ fn main() -> Result<()> {
         Cmd::Pipeline(args) => pipeline::run(&args).map(|_| ()),
         Cmd::ProposeTask(args) => propose::run(&args).map(|_| ()),
         Cmd::Report(args) => report::run(&args).map(|_| ()),
+        Cmd::Compare(args) => compare::run(&args),
         Cmd::Init {
             task,
             output,
