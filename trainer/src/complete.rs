@@ -134,7 +134,7 @@ pub fn stage_config(
     let ck = RunDir {
         path: from.to_path_buf(),
     }
-    .latest_checkpoint()
+    .policy_checkpoint()
     .with_context(|| format!("{}: no checkpoint to start from", from.display()))?;
     let policy = Policy::load(&ck).with_context(|| format!("load {}", ck.display()))?;
     let spec = match spec {

@@ -64,9 +64,9 @@ enum Cmd {
         /// Output folder (scene MJCF and a per-control-step CSV trace).
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
-        /// Fraction of the `small` preset's iterations the demo's pipeline trains (0.2: with
-        /// the excerpt's 5-minute tracker, about 15 minutes in all on 2 cores).
-        #[arg(long, default_value_t = 0.2, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
+        /// Fraction of the `small` preset's iterations the demo's pipeline trains (0.05: about 6
+        /// minutes of training; with the excerpt's 5-minute tracker about 15 minutes in all on 2 cores).
+        #[arg(long, default_value_t = 0.05, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
         budget: f64,
         /// Only the stand: skip the pipeline.
         #[arg(long)]
@@ -153,11 +153,11 @@ fn main() -> Result<()> {
             budget,
             no_pipeline,
         } => {
-            demo(task, seconds, &out)?;
+            let clip = demo(task, seconds, &out)?;
             if no_pipeline {
                 return Ok(());
             }
-            demo_excerpt(&out)?;
+            demo_excerpt(&out, clip.as_deref())?;
             demo_pipeline(task, budget, &out)
         }
         Cmd::Scene { task, output } => {
@@ -219,12 +219,15 @@ const DEMO_EXCERPT_MINUTES: f64 = 5.0;
 /// clip (flat ground), for [`DEMO_EXCERPT_MINUTES`] of training, then judged from the first
 /// frame and drawn: `out/excerpt/` with its curves, `eval.json`, `video.mp4`, `frame.png` and
 /// `player.html`, and a verdict line (`verdict.txt`) that says whether the excerpt is held.
-fn demo_excerpt(out: &std::path::Path) -> Result<()> {
+fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result<()> {
     let reference = out.join("reference.ref");
-    if !reference.is_file() {
+    let Some(clip) = clip.filter(|_| reference.is_file()) else {
         println!("tracc demo: no retargeted clip; the excerpt's tracker is skipped");
         return Ok(());
-    }
+    };
+    let clip = clip
+        .file_name()
+        .map_or_else(|| clip.display().to_string(), |n| n.to_string_lossy().into_owned());
     let run = out.join("excerpt");
     let minutes = DEMO_EXCERPT_MINUTES;
     println!(
@@ -255,7 +258,7 @@ fn demo_excerpt(out: &std::path::Path) -> Result<()> {
         eval_episodes: None,
     })?;
     let checkpoint = trainer::train::RunDir { path: run.clone() }
-        .latest_checkpoint()
+        .policy_checkpoint()
         .context("the excerpt's tracker wrote no checkpoint")?;
     let eval = stages::EvalArgs {
         checkpoint: checkpoint.display().to_string(),
@@ -284,8 +287,13 @@ fn demo_excerpt(out: &std::path::Path) -> Result<()> {
     } else {
         "not held"
     };
+    let which = if checkpoint.ends_with("best.safetensors") {
+        "the best in-run evaluation's policy, best.safetensors"
+    } else {
+        "the last checkpoint"
+    };
     let line = format!(
-        "the first {DEMO_EXCERPT_S} s of the real attempt {verdict} from the first frame: {held} of 32 episodes ({:.0} % survival)",
+        "the first {DEMO_EXCERPT_S} s of the retargeted clip ({clip}) {verdict} from the first frame: {held} of 32 episodes ({:.0} % survival; {which})",
         100.0 * survival
     );
     std::fs::write(run.join("verdict.txt"), format!("{line}\n"))?;
@@ -348,7 +356,9 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
 
 /// The demo's first step: retarget the bundled sample motion (the real GVHMR clip when
 /// `../shared/motion` is present, else the BVH clip that ships with `bvh_anim`) into the scene.
-fn demo_retarget(task: Task, out: &std::path::Path) -> Result<()> {
+/// Retarget the demo's clip (the real GVHMR attempt in `../shared`, else the `bvh_anim` test
+/// clip) into `out/reference.ref`; which clip it was (`None`: neither is here).
+fn demo_retarget(task: Task, out: &std::path::Path) -> Result<Option<std::path::PathBuf>> {
     let pt = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/motion/tennis_hmr4d_results.pt");
     let input = if pt.is_file() {
@@ -359,23 +369,24 @@ fn demo_retarget(task: Task, out: &std::path::Path) -> Result<()> {
         println!(
             "tracc demo: no sample motion found (no ../shared/motion, no bvh_anim clip); retargeting skipped"
         );
-        return Ok(());
+        return Ok(None);
     };
     println!("tracc demo: retargeting {} to the G1", input.display());
     retarget::run(&retarget::Args::new(
-        input,
+        input.clone(),
         task,
         out.join("reference.ref"),
         Some(out.join("reference.json")),
     ))?;
     println!();
-    Ok(())
+    Ok(Some(input))
 }
 
-fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<()> {
+/// The stand in the task's scene, after retargeting the demo's clip; which clip it was.
+fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<Option<std::path::PathBuf>> {
     use std::fmt::Write as _;
     std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
-    demo_retarget(task, out)?;
+    let clip = demo_retarget(task, out)?;
     let scene = Scene::default_for(task);
     let robot = RobotOptions::default();
     let xml = scene.to_mjcf(&robot);
@@ -532,5 +543,5 @@ fn demo(task: Task, seconds: f64, out: &std::path::Path) -> Result<()> {
     if !standing {
         anyhow::bail!("the robot did not hold its stand");
     }
-    Ok(())
+    Ok(clip)
 }

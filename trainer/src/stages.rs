@@ -341,7 +341,7 @@ pub fn track(a: &TrackArgs) -> Result<()> {
         None => None,
         Some(from) => {
             let ck = RunDir { path: from.clone() }
-                .latest_checkpoint()
+                .policy_checkpoint()
                 .with_context(|| format!("{}: no checkpoint to start from", from.display()))?;
             let policy = Policy::load(&ck).with_context(|| format!("load {}", ck.display()))?;
             if policy.config != cfg.policy {
@@ -383,7 +383,7 @@ pub fn finetune(a: &FinetuneArgs) -> Result<()> {
     };
     let prev = read_config(&a.from)?;
     let ck = from
-        .latest_checkpoint()
+        .policy_checkpoint()
         .with_context(|| format!("{}: no checkpoint to continue from", a.from.display()))?;
     let policy = Policy::load(&ck).with_context(|| format!("load {}", ck.display()))?;
     let mut cfg = TrainConfig::preset(

@@ -1149,6 +1149,23 @@ pub struct EvalPoint {
     pub ended_by: Vec<usize>,
 }
 
+impl EvalPoint {
+    /// Mean time the episodes followed the reference, s: the horizon for the surviving ones,
+    /// the tracking-lost time for the others. Comparable across a clip curriculum's horizons
+    /// (a later horizon that is lost early scores what it held).
+    pub fn mean_tracked_s(&self) -> f64 {
+        self.survival * self.horizon_s + (1.0 - self.survival) * self.lost_mean_s
+    }
+
+    /// Whether this evaluation shows a better tracker than `other`: a longer mean tracked time
+    /// ([`Self::mean_tracked_s`]), then a higher survival.
+    pub fn better_than(&self, other: &EvalPoint) -> bool {
+        let key = |e: &EvalPoint| (e.mean_tracked_s(), e.survival);
+        let (a, b) = (key(self), key(other));
+        a.partial_cmp(&b) == Some(std::cmp::Ordering::Greater)
+    }
+}
+
 /// A training stage in memory.
 pub struct Trainer {
     /// The configuration.
@@ -1333,6 +1350,15 @@ impl Trainer {
             .evals
             .last()
             .ok_or_else(|| TrainError::Invalid("no evaluation".into()))
+    }
+
+    /// Whether the newest in-run evaluation is better than every earlier one
+    /// ([`EvalPoint::better_than`]; the first one is).
+    pub fn latest_eval_is_best(&self) -> bool {
+        match self.progress.evals.split_last() {
+            None => false,
+            Some((last, earlier)) => earlier.iter().all(|e| last.better_than(e)),
+        }
     }
 
     /// The clip curriculum's current horizon, s (`None`: no curriculum; the whole reference).
@@ -1786,6 +1812,23 @@ impl RunDir {
             .join("checkpoints")
             .join(format!("iter_{iteration:06}.safetensors"))
     }
+    /// `best.safetensors`: the policy of the tracking stage's best in-run evaluation
+    /// ([`EvalPoint::better_than`]).
+    pub fn best(&self) -> PathBuf {
+        self.path.join("best.safetensors")
+    }
+    /// The run's policy for what follows it (a later stage, an evaluation, an export): its best
+    /// in-run evaluation's checkpoint where it kept one, else its newest checkpoint. PPO at
+    /// small batches oscillates — the measured tracker on the real clip's first second went from
+    /// 91 % survival at iteration 140 to 0 % at 150 — so the last iteration is not the best.
+    pub fn policy_checkpoint(&self) -> Option<PathBuf> {
+        let best = self.best();
+        if best.is_file() {
+            Some(best)
+        } else {
+            self.latest_checkpoint()
+        }
+    }
     /// The newest checkpoint, if any.
     pub fn latest_checkpoint(&self) -> Option<PathBuf> {
         let mut v: Vec<PathBuf> = std::fs::read_dir(self.path.join("checkpoints"))
@@ -1911,6 +1954,27 @@ pub fn save(run: &RunDir, t: &Trainer) -> Result<()> {
     )
 }
 
+/// Whether a stage keeps its best in-run evaluation's policy as `best.safetensors`: the
+/// tracking stages, whose in-run evaluation (following the reference from the first frame) is
+/// their objective. The completion stages' objective is the task's success, which the sweep
+/// and the ablations measure on their last checkpoint.
+pub fn keeps_best(stage: Stage) -> bool {
+    matches!(stage, Stage::Track | Stage::FinetuneStart)
+}
+
+/// Write the trainer's policy as the run's `best.safetensors`.
+pub fn save_best(run: &RunDir, t: &Trainer) -> Result<()> {
+    let mut ck = t.policy.to_checkpoint()?;
+    ck.extra = BTreeMap::from([
+        ("stage".into(), format!("{:?}", t.cfg.stage)),
+        ("iteration".into(), t.iteration().to_string()),
+        ("seed".into(), t.cfg.seed.to_string()),
+        ("reference".into(), t.cfg.reference.display().to_string()),
+        ("best".into(), "in-run evaluation".into()),
+    ]);
+    write_atomic(&run.best(), &ck.to_bytes()?)
+}
+
 /// Load a run's reference.
 pub fn load_reference(cfg: &TrainConfig) -> Result<Reference> {
     read_reference(&cfg.reference)
@@ -1975,6 +2039,9 @@ pub fn run_stage_from(
         if every > 0 && (it % every == 0 || last) {
             trainer.evaluate_now()?;
             write_evals(run, &trainer.progress.evals)?;
+            if keeps_best(trainer.cfg.stage) && trainer.latest_eval_is_best() {
+                save_best(run, &trainer)?;
+            }
         }
         if it % trainer.cfg.checkpoint_every.max(1) == 0 || last {
             save(run, &trainer)?;
@@ -2093,6 +2160,77 @@ pub fn parameter_bits(policy: &Policy) -> Result<Vec<u32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn point(horizon_s: f64, survival: f64, lost_mean_s: f64) -> EvalPoint {
+        EvalPoint {
+            iteration: 0,
+            env_steps: 0,
+            wall_s: 0.0,
+            horizon_s,
+            episodes: 32,
+            survival,
+            lost_mean_s,
+            lost_first_s: lost_mean_s,
+            mean_return: 0.0,
+            ended_by: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn the_best_evaluation_is_the_longest_mean_tracked_time_then_the_higher_survival() {
+        // 91 % of a 1 s horizon held beats none of it (the demo excerpt's oscillation).
+        assert!(point(1.0, 0.91, 0.9).better_than(&point(1.0, 0.0, 0.84)));
+        assert!(!point(1.0, 0.0, 0.84).better_than(&point(1.0, 0.91, 0.9)));
+        // A later horizon lost early does not beat a shorter one held.
+        assert!(point(1.0, 1.0, 1.0).better_than(&point(1.5, 0.0, 0.9)));
+        assert!(point(2.5, 0.5, 1.6).mean_tracked_s() > point(1.5, 1.0, 1.5).mean_tracked_s());
+        // Equal tracked time: the higher survival; an equal point is not better.
+        assert!(point(2.0, 0.5, 1.0).better_than(&point(2.0, 0.25, 1.3333333333333333)));
+        assert!(!point(1.0, 0.5, 0.8).better_than(&point(1.0, 0.5, 0.8)));
+        // NaN is never better.
+        assert!(!point(1.0, f64::NAN, 0.8).better_than(&point(1.0, 0.5, 0.8)));
+    }
+
+    #[test]
+    fn a_tracking_run_keeps_its_best_evaluation_and_hands_it_on() {
+        let reference = motion::synthetic::crouch(1.0, 0.1, 30.0).expect("crouch");
+        let dir = std::env::temp_dir().join(format!("tracc-best-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("crouch.ref");
+        reference.save(&path).unwrap();
+        let run = RunDir {
+            path: dir.join("run"),
+        };
+        assert_eq!(run.policy_checkpoint(), None, "nothing yet");
+        let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, &path);
+        cfg.iterations = 3;
+        cfg.eval_every = 1;
+        cfg.eval_episodes = 2;
+        let t = run_stage(&run, cfg.clone(), None, |_, _| {}).expect("stage");
+        assert!(run.best().is_file(), "the first evaluation is the best so far");
+        let best = Policy::load(&run.best()).expect("best loads");
+        let evals = &t.progress.evals;
+        assert_eq!(evals.len(), 3);
+        // The saved best is the first evaluation that no later one beat.
+        let k = (0..evals.len())
+            .filter(|&k| evals[..k].iter().all(|e| evals[k].better_than(e)))
+            .last()
+            .unwrap();
+        let ck = Policy::load(&run.checkpoint(evals[k].iteration)).expect("checkpoint");
+        assert_eq!(
+            parameter_bits(&best).unwrap(),
+            parameter_bits(&ck).unwrap(),
+            "best.safetensors is iteration {}'s policy",
+            evals[k].iteration
+        );
+        assert_eq!(run.policy_checkpoint(), Some(run.best()));
+        // A completion stage keeps none: its objective is the task, measured after it.
+        assert!(keeps_best(Stage::FinetuneStart) && !keeps_best(Stage::Unified));
+        std::fs::remove_file(run.best()).unwrap();
+        assert_eq!(run.policy_checkpoint(), run.latest_checkpoint());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn the_curriculum_promotes_on_a_passing_evaluation_and_stops_at_the_reference_end() {
