@@ -225,9 +225,10 @@ fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result
         println!("tracc demo: no retargeted clip; the excerpt's tracker is skipped");
         return Ok(());
     };
-    let clip = clip
-        .file_name()
-        .map_or_else(|| clip.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let clip = clip.file_name().map_or_else(
+        || clip.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
     let run = out.join("excerpt");
     let minutes = DEMO_EXCERPT_MINUTES;
     println!(

@@ -2208,14 +2208,17 @@ mod tests {
         cfg.eval_every = 1;
         cfg.eval_episodes = 2;
         let t = run_stage(&run, cfg.clone(), None, |_, _| {}).expect("stage");
-        assert!(run.best().is_file(), "the first evaluation is the best so far");
+        assert!(
+            run.best().is_file(),
+            "the first evaluation is the best so far"
+        );
         let best = Policy::load(&run.best()).expect("best loads");
         let evals = &t.progress.evals;
         assert_eq!(evals.len(), 3);
         // The saved best is the first evaluation that no later one beat.
         let k = (0..evals.len())
-            .filter(|&k| evals[..k].iter().all(|e| evals[k].better_than(e)))
-            .last()
+            .rev()
+            .find(|&k| evals[..k].iter().all(|e| evals[k].better_than(e)))
             .unwrap();
         let ck = Policy::load(&run.checkpoint(evals[k].iteration)).expect("checkpoint");
         assert_eq!(
