@@ -1936,13 +1936,7 @@ pub fn write_metrics(
 pub fn save(run: &RunDir, t: &Trainer) -> Result<()> {
     let ck_dir = run.path.join("checkpoints");
     std::fs::create_dir_all(&ck_dir).map_err(|e| file_err(&ck_dir, e))?;
-    let mut ck = t.policy.to_checkpoint()?;
-    ck.extra = BTreeMap::from([
-        ("stage".into(), format!("{:?}", t.cfg.stage)),
-        ("iteration".into(), t.iteration().to_string()),
-        ("seed".into(), t.cfg.seed.to_string()),
-        ("reference".into(), t.cfg.reference.display().to_string()),
-    ]);
+    let ck = stage_checkpoint(t)?;
     let path = run.checkpoint(t.iteration());
     write_atomic(&path, &ck.to_bytes()?)?;
     write_atomic(&run.resume(), &t.resume_bytes()?)?;
@@ -1964,15 +1958,22 @@ pub fn keeps_best(stage: Stage) -> bool {
 
 /// Write the trainer's policy as the run's `best.safetensors`.
 pub fn save_best(run: &RunDir, t: &Trainer) -> Result<()> {
+    let mut ck = stage_checkpoint(t)?;
+    ck.extra.insert("best".into(), "in-run evaluation".into());
+    write_atomic(&run.best(), &ck.to_bytes()?)
+}
+
+/// The trainer's policy as a checkpoint, with the stage, iteration, seed and reference it came
+/// from in its metadata.
+fn stage_checkpoint(t: &Trainer) -> Result<Checkpoint> {
     let mut ck = t.policy.to_checkpoint()?;
     ck.extra = BTreeMap::from([
         ("stage".into(), format!("{:?}", t.cfg.stage)),
         ("iteration".into(), t.iteration().to_string()),
         ("seed".into(), t.cfg.seed.to_string()),
         ("reference".into(), t.cfg.reference.display().to_string()),
-        ("best".into(), "in-run evaluation".into()),
     ]);
-    write_atomic(&run.best(), &ck.to_bytes()?)
+    Ok(ck)
 }
 
 /// Load a run's reference.
