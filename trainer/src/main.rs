@@ -258,7 +258,8 @@ fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result
         eval_every: Some(20),
         eval_episodes: None,
     })?;
-    let checkpoint = trainer::train::RunDir { path: run.clone() }
+    let run_dir = trainer::train::RunDir { path: run.clone() };
+    let checkpoint = run_dir
         .policy_checkpoint()
         .context("the excerpt's tracker wrote no checkpoint")?;
     let eval = stages::EvalArgs {
@@ -288,7 +289,7 @@ fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result
     } else {
         "not held"
     };
-    let which = if checkpoint.ends_with("best.safetensors") {
+    let which = if checkpoint == run_dir.best() {
         "the best in-run evaluation's policy, best.safetensors"
     } else {
         "the last checkpoint"
@@ -356,9 +357,8 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
 }
 
 /// The demo's first step: retarget the bundled sample motion (the real GVHMR clip when
-/// `../shared/motion` is present, else the BVH clip that ships with `bvh_anim`) into the scene.
-/// Retarget the demo's clip (the real GVHMR attempt in `../shared`, else the `bvh_anim` test
-/// clip) into `out/reference.ref`; which clip it was (`None`: neither is here).
+/// `../shared/motion` is present, else the BVH clip that ships with `bvh_anim`) into the scene
+/// as `out/reference.ref`; which clip it was (`None`: neither is here).
 fn demo_retarget(task: Task, out: &std::path::Path) -> Result<Option<std::path::PathBuf>> {
     let pt = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/motion/tennis_hmr4d_results.pt");

@@ -2023,6 +2023,10 @@ pub fn run_stage_from(
         t.cfg.iterations = cfg.iterations.max(t.cfg.iterations);
         t
     } else {
+        // A fresh start in a used folder: an earlier run's best policy is not this run's.
+        if run.best().is_file() {
+            std::fs::remove_file(run.best()).map_err(|e| file_err(&run.best(), e))?;
+        }
         let reference = load_reference(&cfg)?;
         let json =
             serde_json::to_string_pretty(&cfg).map_err(|e| TrainError::Invalid(e.to_string()))?;
@@ -2216,7 +2220,7 @@ mod tests {
         let best = Policy::load(&run.best()).expect("best loads");
         let evals = &t.progress.evals;
         assert_eq!(evals.len(), 3);
-        // The saved best is the first evaluation that no later one beat.
+        // The saved best is the last evaluation that beat every earlier one.
         let k = (0..evals.len())
             .rev()
             .find(|&k| evals[..k].iter().all(|e| evals[k].better_than(e)))
@@ -2231,7 +2235,15 @@ mod tests {
         assert_eq!(run.policy_checkpoint(), Some(run.best()));
         // A completion stage keeps none: its objective is the task, measured after it.
         assert!(keeps_best(Stage::FinetuneStart) && !keeps_best(Stage::Unified));
-        std::fs::remove_file(run.best()).unwrap();
+        // A fresh start in the same folder (no resume file) drops the earlier run's best.
+        std::fs::remove_file(run.resume()).unwrap();
+        let mut fresh = cfg.clone();
+        fresh.eval_every = 0;
+        run_stage(&run, fresh, None, |_, _| {}).expect("fresh stage");
+        assert!(
+            !run.best().is_file(),
+            "a stale best.safetensors is not handed on"
+        );
         assert_eq!(run.policy_checkpoint(), run.latest_checkpoint());
         let _ = std::fs::remove_dir_all(&dir);
     }
