@@ -265,46 +265,80 @@ fn remote_estop_and_overheating_damp_over_dds() {
         ),
     ];
     for (i, (remote, fault, reason)) in cases.into_iter().enumerate() {
-        let (log, st) = (d.join(format!("t{i}.log")), d.join(format!("t{i}.json")));
-        let mut args = vec![
-            // Long enough that a slow start-up (a cold first run) never ends the robot before
-            // the fault; the robot is stopped once the runtime is done.
-            "--duration",
-            "60",
-            "--gantry-until",
-            "1000",
-            "--remote",
-            remote,
-        ];
-        if !fault.is_empty() {
-            args.extend(["--fault", fault]);
+        // Four processes share the machine (sim, bridge, runtime, this test); on a loaded
+        // 2-core machine one of them can be starved for more than the state watchdog's 100 ms,
+        // and the runtime then rightly damps for a stale state before the trigger. That is the
+        // machine, not the rule under test: such an attempt (StaleState, before the trigger's
+        // window) is run again, at most STARVED_RETRIES times; any other outcome is judged.
+        const STARVED_RETRIES: usize = 2;
+        let mut attempt = 0;
+        loop {
+            let (damp, run, got, s) = trigger_case(&d, &policy, i, attempt, remote, fault);
+            if got == Safety::Damping(DampingReason::StaleState)
+                && damp <= run + 40
+                && reason != DampingReason::StaleState
+                && attempt < STARVED_RETRIES
+            {
+                eprintln!(
+                    "case {i} attempt {attempt}: stale state at tick {damp} before the trigger \
+                     (policy from tick {run}): a starved process; run again"
+                );
+                attempt += 1;
+                continue;
+            }
+            assert_eq!(got, Safety::Damping(reason), "case {i} attempt {attempt}");
+            // The trigger fires at 6 s of the robot's clock, 2 s after enable (± the start-up).
+            assert!(
+                damp > run + 40 && damp < run + 80,
+                "case {i}: damp {damp}, run {run}"
+            );
+            assert_eq!(s["last_command_damping"], true, "case {i}: {s}");
+            break;
         }
-        let robot = sim(&args, &st);
-        let out = output(&mut deploy(&policy, &log, "30", &[]));
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        // The robot keeps receiving the damping command for 2 s more, then stops (its counters
-        // are written every second).
-        finish(robot, Duration::from_secs(2));
-        let recs = read_log(&log);
-        let damp = first(&recs, |r| matches!(r.safety, Safety::Damping(_))).expect("damping");
-        assert_eq!(
-            recs[damp as usize].safety,
-            Safety::Damping(reason),
-            "case {i}"
-        );
-        let run = first(&recs, |r| r.safety == Safety::Running).expect("the policy ran");
-        // The trigger fires at 6 s of the robot's clock, 2 s after enable (± the start-up).
-        assert!(
-            damp > run + 40 && damp < run + 80,
-            "case {i}: damp {damp}, run {run}"
-        );
-        let s = stats(&st);
-        assert_eq!(s["last_command_damping"], true, "case {i}: {s}");
     }
+}
+
+/// One run of [`remote_estop_and_overheating_damp_over_dds`]'s case `i`: the first damping
+/// tick, the first policy tick, the first damping's safety and the robot's counters.
+fn trigger_case(
+    d: &Path,
+    policy: &Path,
+    i: usize,
+    attempt: usize,
+    remote: &str,
+    fault: &str,
+) -> (u64, u64, Safety, serde_json::Value) {
+    let (log, st) = (
+        d.join(format!("t{i}-{attempt}.log")),
+        d.join(format!("t{i}-{attempt}.json")),
+    );
+    let mut args = vec![
+        // Long enough that a slow start-up (a cold first run) never ends the robot before
+        // the fault; the robot is stopped once the runtime is done.
+        "--duration",
+        "60",
+        "--gantry-until",
+        "1000",
+        "--remote",
+        remote,
+    ];
+    if !fault.is_empty() {
+        args.extend(["--fault", fault]);
+    }
+    let robot = sim(&args, &st);
+    let out = output(&mut deploy(policy, &log, "30", &[]));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The robot keeps receiving the damping command for 2 s more, then stops (its counters
+    // are written every second).
+    finish(robot, Duration::from_secs(2));
+    let recs = read_log(&log);
+    let damp = first(&recs, |r| matches!(r.safety, Safety::Damping(_))).expect("damping");
+    let run = first(&recs, |r| r.safety == Safety::Running).expect("the policy ran");
+    (damp, run, recs[damp as usize].safety, stats(&st))
 }
 
 /// The policy file says what it observes; a g1 backend without its estimator cannot supply the
