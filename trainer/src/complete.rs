@@ -39,6 +39,17 @@ pub struct FromArgs {
     /// Print the configuration and its projected cost instead of training.
     #[arg(long)]
     pub dry_run: bool,
+    /// How this stage's training episodes start (default: the preset's, the method's first
+    /// reference frame). `reference-state-init` starts each episode at a reference frame drawn
+    /// uniformly from the prefix before its τ (`tracking.rsi_prefix` of it), so that the
+    /// release and the completion are reached in every episode, not only by the ones that keep
+    /// the attempt from the first frame. Evaluations always start from the first frame.
+    #[arg(long, value_enum)]
+    pub start: Option<ResetMode>,
+    /// Bound on the policy's action std (`ppo.max_action_std`; default: the run's). An
+    /// inherited std above it is clamped to it as the stage starts.
+    #[arg(long, value_parser = g1_model::flags::positive_f64)]
+    pub max_action_std: Option<f64>,
 }
 
 /// Arguments of `trainer select-reward`.
@@ -191,13 +202,26 @@ pub fn stage_config(
     Ok((cfg, policy))
 }
 
-fn apply_overrides(cfg: &mut TrainConfig, a: &FromArgs) {
+fn apply_overrides(cfg: &mut TrainConfig, a: &FromArgs) -> Result<()> {
     if let Some(n) = a.iterations {
         cfg.iterations = n;
     }
     if let Some(d) = a.device {
         cfg.device = d;
     }
+    if let Some(start) = a.start {
+        if start == ResetMode::StatePool || cfg.stage == Stage::Completion {
+            bail!(
+                "--start {start:?}: only `chain`'s completion policy starts from a state pool, \
+                 and it starts from nothing else"
+            );
+        }
+        cfg.tracking.reset = start;
+    }
+    if let Some(s) = a.max_action_std {
+        cfg.ppo.max_action_std = Some(s);
+    }
+    Ok(())
 }
 
 /// One candidate's score in `select-reward`.
@@ -325,7 +349,7 @@ pub fn select_reward(a: &SelectArgs) -> Result<Selection> {
             a.base.spec.as_deref(),
             Some(c.name.clone()),
         )?;
-        apply_overrides(&mut cfg, &a.base);
+        apply_overrides(&mut cfg, &a.base)?;
         if a.base.dry_run {
             return crate::dry_run::run(&cfg, &train::load_reference(&cfg)?).map(|_| Selection {
                 task: cfg.task.clone(),
@@ -427,7 +451,7 @@ pub fn unified(a: &UnifiedArgs, stage: Stage) -> Result<()> {
         (None, None) => None,
     };
     let (mut cfg, init) = stage_config(&a.base.from, stage, a.base.spec.as_deref(), candidate)?;
-    apply_overrides(&mut cfg, &a.base);
+    apply_overrides(&mut cfg, &a.base)?;
     if a.base.dry_run {
         return crate::dry_run::run(&cfg, &train::load_reference(&cfg)?).map(|_| ());
     }
@@ -929,7 +953,7 @@ pub fn chain(a: &ChainArgs) -> Result<ChainReport> {
         a.base.spec.as_deref(),
         candidate,
     )?;
-    apply_overrides(&mut cfg, &a.base);
+    apply_overrides(&mut cfg, &a.base)?;
     cfg.tracking.release = ReleaseTime::Fixed { tau_s };
     if a.base.dry_run {
         return crate::dry_run::run(&cfg, &train::load_reference(&cfg)?).map(|_| ChainReport {
@@ -1129,6 +1153,59 @@ mod tests {
             survival_rate: survival,
             task_return: 0.0,
         }
+    }
+
+    fn args(start: Option<ResetMode>, max_action_std: Option<f64>) -> FromArgs {
+        FromArgs {
+            from: PathBuf::from("runs/x-start"),
+            spec: None,
+            out: PathBuf::from("runs/x"),
+            iterations: None,
+            device: None,
+            dry_run: false,
+            start,
+            max_action_std,
+        }
+    }
+
+    #[test]
+    fn a_stage_takes_its_start_and_std_bound_from_the_flags_and_refuses_a_state_pool() {
+        let reference = Path::new("runs/x.ref");
+        let unified = || {
+            TrainConfig::preset(
+                train::Preset::Tiny,
+                Stage::Unified,
+                g1_model::mjcf::Task::KickTarget,
+                reference,
+            )
+        };
+        let mut cfg = unified();
+        apply_overrides(&mut cfg, &args(None, None)).unwrap();
+        assert_eq!(
+            cfg.tracking.reset,
+            ResetMode::FirstFrame,
+            "the method's start"
+        );
+        assert_eq!(cfg.ppo.max_action_std, None);
+        let mut cfg = unified();
+        apply_overrides(
+            &mut cfg,
+            &args(Some(ResetMode::ReferenceStateInit), Some(0.5)),
+        )
+        .unwrap();
+        assert_eq!(cfg.tracking.reset, ResetMode::ReferenceStateInit);
+        assert_eq!(cfg.ppo.max_action_std, Some(0.5));
+        let mut cfg = unified();
+        assert!(apply_overrides(&mut cfg, &args(Some(ResetMode::StatePool), None)).is_err());
+        let mut chain = TrainConfig::preset(
+            train::Preset::Tiny,
+            Stage::Completion,
+            g1_model::mjcf::Task::KickTarget,
+            reference,
+        );
+        let err = apply_overrides(&mut chain, &args(Some(ResetMode::FirstFrame), None));
+        assert!(err.is_err(), "chain starts from its pool only");
+        assert_eq!(chain.tracking.reset, ResetMode::StatePool);
     }
 
     #[test]

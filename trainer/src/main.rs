@@ -352,6 +352,8 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
         video_height: 480,
         domain_randomization: None,
         recipe: None,
+        completion_start: None,
+        max_action_std: None,
     })
     .map(|_| ())
 }

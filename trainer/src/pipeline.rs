@@ -73,6 +73,15 @@ pub struct PipelineArgs {
     /// reward terms, terminations, network and PPO settings): as `trainer track --recipe`.
     #[arg(long)]
     pub recipe: Option<String>,
+    /// How the completion stages' training episodes start (reward selection, unified,
+    /// task-only; not chaining's completion policy, which starts where the tracker is at τ*):
+    /// as `trainer unified --start`. Default: the preset's, the method's first frame.
+    #[arg(long, value_enum)]
+    pub completion_start: Option<trainer::env::ResetMode>,
+    /// Bound on the action std of the completion stages: as `trainer unified
+    /// --max-action-std`.
+    #[arg(long, value_parser = g1_model::flags::positive_f64)]
+    pub max_action_std: Option<f64>,
 }
 
 /// One stage's line of the summary.
@@ -275,6 +284,8 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
         iterations: Some(scaled(a.preset, stage, a.budget)),
         device: None,
         dry_run: false,
+        start: a.completion_start.filter(|_| stage != Stage::Completion),
+        max_action_std: a.max_action_std,
     };
 
     // Reward selection.

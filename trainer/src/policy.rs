@@ -328,6 +328,15 @@ impl Policy {
         self.refresh_norm();
     }
 
+    /// Clamp the exploration standard deviation to at most `max_std` in every action
+    /// dimension (in place, outside the autograd graph; smaller values are kept).
+    pub fn cap_action_std(&self, max_std: f64) {
+        let mut log_std = self.log_std.shallow_clone();
+        tch::no_grad(|| {
+            let _ = log_std.clamp_max_(max_std.ln());
+        });
+    }
+
     /// Normalise raw observations `[B, D]` exactly as the exported graph does (no mask).
     pub fn normalise(&self, obs: &Tensor) -> Tensor {
         let c = self.config.obs_clip as f32;

@@ -213,6 +213,14 @@ pub struct PpoConfig {
     /// Normalise the advantages with [`normalize`] before the loss, over the whole rollout as
     /// rsl_rl does by default (true).
     pub normalize_advantages: bool,
+    /// Largest exploration standard deviation per action dimension, in action units: the
+    /// policy's `log_std` is clamped to `ln(max)` at the start of a stage (a later stage
+    /// inherits its predecessor's std) and after every Adam step; `None`: unbounded. The method
+    /// states none (`None`). Reason for a bound at small scale, measured on 2 cores: under the
+    /// entropy bonus at 128 worlds the std drifts up (0.5 → 1.2 over the tracker's 60 min,
+    /// 1.65 by the end of the kick's unified stage, 4.8 in its task-only ablation) and the
+    /// training episodes end by noise long before the release time.
+    pub max_action_std: Option<f64>,
     /// Discount γ (0.99).
     pub gamma: f64,
     /// GAE λ (0.95).
@@ -232,6 +240,7 @@ impl Default for PpoConfig {
             learning_rate: 2e-5,
             schedule: LrSchedule::Fixed,
             normalize_advantages: true,
+            max_action_std: None,
             gamma: 0.99,
             lambda: 0.95,
         }
@@ -240,7 +249,7 @@ impl Default for PpoConfig {
 
 impl PpoConfig {
     /// Check that every value is usable: positive finite `clip`, `value_clip`, `max_grad_norm`
-    /// and `learning_rate`; finite non-negative coefficients; at least one epoch and one
+    /// and `learning_rate` (and `max_action_std` when set); finite non-negative coefficients; at least one epoch and one
     /// minibatch; γ and λ in `[0, 1]`; for the adaptive schedule a positive `target_kl` and
     /// `0 < min_lr ≤ max_lr`.
     pub fn validate(&self) -> Result<()> {
@@ -275,6 +284,9 @@ impl PpoConfig {
         non_negative("entropy_coef", self.entropy_coef)?;
         positive("max_grad_norm", self.max_grad_norm)?;
         positive("learning_rate", self.learning_rate)?;
+        if let Some(s) = self.max_action_std {
+            positive("max_action_std", s)?;
+        }
         unit("gamma", self.gamma)?;
         unit("lambda", self.lambda)?;
         if self.epochs == 0 || self.minibatches == 0 {

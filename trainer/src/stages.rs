@@ -482,14 +482,18 @@ pub fn print_report(r: &EvalReport) {
     }
 }
 
-/// The run folder of a checkpoint `runs/x/checkpoints/iter_N.safetensors` (`runs/x`), if it is
-/// in one.
+/// The run folder of a checkpoint, if it is in one: `runs/x` for
+/// `runs/x/checkpoints/iter_N.safetensors` and for `runs/x/best.safetensors`.
 pub(crate) fn run_of(checkpoint: &Path) -> Option<PathBuf> {
-    checkpoint
-        .parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .filter(|r| r.join("config.json").is_file())
+    // `run/checkpoints/iter_N.safetensors`, or a policy kept in the run folder itself
+    // (`run/best.safetensors`, `run/resume.safetensors`).
+    let parent = checkpoint.parent()?;
+    let run = if parent.file_name() == Some(std::ffi::OsStr::new("checkpoints")) {
+        parent.parent()?
+    } else {
+        parent
+    };
+    Some(run.to_path_buf()).filter(|r| r.join("config.json").is_file())
 }
 
 /// What `trainer eval` (and `trainer render` of a checkpoint) evaluates: the policy, the
@@ -792,4 +796,28 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
     );
     let _ = std::fs::remove_dir_all(&dir);
     crate::bench_update::update_table(a.python.as_deref(), &thread_counts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::run_of;
+
+    #[test]
+    fn a_checkpoint_names_its_run_folder_from_checkpoints_or_the_folder_itself() {
+        let root = std::env::temp_dir().join(format!("tracc-run-of-{}", std::process::id()));
+        let run = root.join("x");
+        std::fs::create_dir_all(run.join("checkpoints")).unwrap();
+        let iter = run.join("checkpoints/iter_000010.safetensors");
+        let best = run.join("best.safetensors");
+        // No config.json: not a run folder.
+        assert_eq!(run_of(&iter), None);
+        assert_eq!(run_of(&best), None);
+        std::fs::write(run.join("config.json"), "{}").unwrap();
+        // A config.json above the run folder is never taken for it.
+        std::fs::write(root.join("config.json"), "{}").unwrap();
+        assert_eq!(run_of(&iter), Some(run.clone()));
+        assert_eq!(run_of(&best), Some(run.clone()));
+        assert_eq!(run_of(&run.join("resume.safetensors")), Some(run.clone()));
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 }

@@ -927,6 +927,9 @@ pub fn ppo_update(
                 }));
             }
             adam.apply(lr);
+            if let Some(max_std) = ppo.max_action_std {
+                policy.cap_action_std(max_std);
+            }
             lr = ppo::adapt_learning_rate(lr, terms.approx_kl, &ppo.schedule);
             for (k, x) in [
                 terms.policy,
@@ -1244,6 +1247,10 @@ impl Trainer {
             policy.ponr_window_s = Some((a, b));
         }
         policy.set_device(cfg.device.tch()?);
+        // A stage that inherits a wider exploration than its bound starts at the bound.
+        if let Some(max_std) = cfg.ppo.max_action_std {
+            policy.cap_action_std(max_std);
+        }
         let mut env = TrackingEnv::with_scene(
             &cfg.scene()?,
             reference,
@@ -2245,6 +2252,42 @@ mod tests {
             "a stale best.safetensors is not handed on"
         );
         assert_eq!(run.policy_checkpoint(), run.latest_checkpoint());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_exploration_bound_holds_the_std_and_caps_an_inherited_one() {
+        let reference = motion::synthetic::crouch(1.0, 0.1, 30.0).expect("crouch");
+        let dir = std::env::temp_dir().join(format!("tracc-std-cap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("crouch.ref");
+        reference.save(&path).unwrap();
+        let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, &path);
+        // A strong entropy bonus and a large step: the std rises unless bounded.
+        cfg.ppo.entropy_coef = 10.0;
+        cfg.ppo.learning_rate = 1e-2;
+        cfg.policy.init_log_std = 0.5f64.ln();
+        let max_std = |t: &Trainer| -> f64 {
+            let v: Vec<f32> = Vec::try_from(t.policy.log_std.exp()).unwrap();
+            v.iter().copied().fold(f32::MIN, f32::max).into()
+        };
+        let mut free = Trainer::new(cfg.clone(), reference.clone(), None).expect("free");
+        free.iterate().expect("iterate");
+        assert!(
+            max_std(&free) > 0.51,
+            "unbounded std rose to {}",
+            max_std(&free)
+        );
+        let mut bounded_cfg = cfg.clone();
+        bounded_cfg.ppo.max_action_std = Some(0.5);
+        let mut bounded =
+            Trainer::new(bounded_cfg.clone(), reference.clone(), None).expect("bounded");
+        bounded.iterate().expect("iterate");
+        assert!(max_std(&bounded) <= 0.5 + 1e-6, "{}", max_std(&bounded));
+        // A stage inheriting the wider policy starts at the bound.
+        let wide = Policy::from_checkpoint(&free.policy.to_checkpoint().unwrap()).expect("copy");
+        let inherited = Trainer::new(bounded_cfg, reference, Some(wide)).expect("inherited");
+        assert!(max_std(&inherited) <= 0.5 + 1e-6, "{}", max_std(&inherited));
         let _ = std::fs::remove_dir_all(&dir);
     }
 
