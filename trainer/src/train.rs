@@ -2203,14 +2203,21 @@ mod tests {
         assert!(!point(1.0, f64::NAN, 0.8).better_than(&point(1.0, 0.5, 0.8)));
     }
 
-    #[test]
-    fn a_tracking_run_keeps_its_best_evaluation_and_hands_it_on() {
-        let reference = motion::synthetic::crouch(1.0, 0.1, 30.0).expect("crouch");
-        let dir = std::env::temp_dir().join(format!("tracc-best-{}", std::process::id()));
+    /// A synthetic crouch of `duration_s` saved into a fresh temporary folder
+    /// `tracc-NAME-PID`: (reference, folder, file).
+    fn saved_crouch(duration_s: f64, name: &str) -> (Reference, PathBuf, PathBuf) {
+        let reference = motion::synthetic::crouch(duration_s, 0.1, 30.0).expect("crouch");
+        let dir = std::env::temp_dir().join(format!("tracc-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("crouch.ref");
         reference.save(&path).unwrap();
+        (reference, dir, path)
+    }
+
+    #[test]
+    fn a_tracking_run_keeps_its_best_evaluation_and_hands_it_on() {
+        let (_, dir, path) = saved_crouch(1.0, "best");
         let run = RunDir {
             path: dir.join("run"),
         };
@@ -2257,11 +2264,7 @@ mod tests {
 
     #[test]
     fn the_exploration_bound_holds_the_std_and_caps_an_inherited_one() {
-        let reference = motion::synthetic::crouch(1.0, 0.1, 30.0).expect("crouch");
-        let dir = std::env::temp_dir().join(format!("tracc-std-cap-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("crouch.ref");
-        reference.save(&path).unwrap();
+        let (reference, dir, path) = saved_crouch(1.0, "std-cap");
         let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, &path);
         // A strong entropy bonus and a large step: the std rises unless bounded.
         cfg.ppo.entropy_coef = 10.0;
@@ -2303,11 +2306,7 @@ mod tests {
         assert_eq!(c.after_evaluation(2.0, 1.0, 2.5), 2.5);
         assert_eq!(c.after_evaluation(2.5, 1.0, 2.5), 2.5, "complete");
         // A run starts at the first horizon, not at the reference's end.
-        let reference = motion::synthetic::crouch(2.0, 0.1, 30.0).expect("crouch");
-        let dir = std::env::temp_dir().join(format!("tracc-curriculum-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("crouch.ref");
-        reference.save(&path).unwrap();
+        let (reference, dir, path) = saved_crouch(2.0, "curriculum");
         let mut cfg = TrainConfig::preset(Preset::Tiny, Stage::Track, Task::Flat, &path);
         cfg.curriculum = Some(c);
         assert!(cfg.validate(2.0).unwrap_err().contains("eval_every"));
