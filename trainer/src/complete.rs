@@ -14,6 +14,7 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use trainer::env::{ReleaseTime, ResetMode, StartState, TrackingEnv};
 use trainer::policy::Policy;
+use trainer::ppo::LrSchedule;
 use trainer::train::{self, RunDir, Stage, TrainConfig};
 
 use crate::stages::{self, EvalPolicy, EvalReport, EvalRun, QTrace, run_of};
@@ -50,6 +51,19 @@ pub struct FromArgs {
     /// inherited std above it is clamped to it as the stage starts.
     #[arg(long, value_parser = g1_model::flags::positive_f64)]
     pub max_action_std: Option<f64>,
+    /// The stage's starting Adam learning rate (`ppo.learning_rate`; default: the run's).
+    #[arg(long, value_parser = g1_model::flags::positive_f64)]
+    pub learning_rate: Option<f64>,
+    /// Adapt the learning rate to this approximate KL per minibatch, by rsl_rl's rule (÷ 1.5
+    /// above twice it, × 1.5 below half of it, within [1e-5, 1e-2]: `ppo.schedule`; default:
+    /// the run's schedule).
+    #[arg(long, value_parser = g1_model::flags::positive_f64)]
+    pub target_kl: Option<f64>,
+    /// Update only the critic for this many first iterations (`ppo.critic_warmup_iterations`;
+    /// default: the run's, 0), so that the actor is not moved on the advantages of a critic
+    /// fitted to the previous stage's reward.
+    #[arg(long)]
+    pub critic_warmup: Option<usize>,
 }
 
 /// Arguments of `trainer select-reward`.
@@ -194,6 +208,7 @@ pub fn stage_config(
         horizon_s: None,
         ..prev.tracking
     };
+    completion_recipe(prev.preset, &mut cfg);
     cfg.spec = Some(spec);
     cfg.candidate = candidate;
     // Check the candidate exists now, not after the first iteration.
@@ -202,9 +217,42 @@ pub fn stage_config(
     Ok((cfg, policy))
 }
 
+/// The completion stages' critic warm-up at `small`, iterations (at most a tenth of the stage).
+pub const SMALL_CRITIC_WARMUP: usize = 20;
+
+/// The `small` preset's settings for the completion stages (reward selection, unified,
+/// task-only, chaining's completion policy), on top of what they inherit from the tracker; the
+/// method states none of them and `paper` and `small-method` keep the tracker's:
+///
+/// | setting | `small` | why (measured on the kick's unified stage, 350 iterations, README) |
+/// |---|---|---|
+/// | `ppo.learning_rate`, `ppo.schedule` | 1e-4, KL-adapted to 0.01 in [1e-5, 1e-2] | the tracker's fixed 3e-4 × 48 Adam steps moved the inherited policy by an approximate KL of 0.2 per iteration (0.5–1.8 under the std bound), clip fraction 0.6–0.75: the attempt was unlearned; the adapted rate sits at its floor (KL 0.03–0.06) |
+/// | `ppo.critic_warmup_iterations` | [`SMALL_CRITIC_WARMUP`] (at most a tenth of the stage) | the inherited critic is fitted to the tracking return, not the stage's reward |
+/// | `ppo.max_action_std` | 0.5 | the std inherited from the tracker (0.75) drifts up under the entropy bonus (1.27 after 350 iterations) and the training episodes end by noise before the release |
+/// | `tracking.reset` | reference-state-init (not chaining's, which starts from its pool) | every training episode reaches its release |
+///
+/// Together: from the first frame over the whole 4.1 s attempt 59–69 % of the in-run
+/// evaluations survive against 3–19 % without the smaller step and warm-up, 0–3 % at the
+/// method's settings; released at τ = 2.4 / 2.7 / 3.0 s, 100 / 94 / 94 % survive against
+/// 19 / 13 / 0 % (no strike in either: success stays 0 %).
+pub fn completion_recipe(preset: train::Preset, cfg: &mut TrainConfig) {
+    if preset != train::Preset::Small {
+        return;
+    }
+    cfg.ppo.learning_rate = 1e-4;
+    cfg.ppo.schedule = LrSchedule::rsl_rl(0.01);
+    cfg.ppo.critic_warmup_iterations = SMALL_CRITIC_WARMUP.min(cfg.iterations / 10);
+    cfg.ppo.max_action_std = Some(0.5);
+    if cfg.stage != Stage::Completion {
+        cfg.tracking.reset = ResetMode::ReferenceStateInit;
+    }
+}
+
 fn apply_overrides(cfg: &mut TrainConfig, a: &FromArgs) -> Result<()> {
     if let Some(n) = a.iterations {
         cfg.iterations = n;
+        // A preset's warm-up stays within a tenth of a shortened stage.
+        cfg.ppo.critic_warmup_iterations = cfg.ppo.critic_warmup_iterations.min(n / 10);
     }
     if let Some(d) = a.device {
         cfg.device = d;
@@ -220,6 +268,29 @@ fn apply_overrides(cfg: &mut TrainConfig, a: &FromArgs) -> Result<()> {
     }
     if let Some(s) = a.max_action_std {
         cfg.ppo.max_action_std = Some(s);
+    }
+    if let Some(lr) = a.learning_rate {
+        cfg.ppo.learning_rate = lr;
+    }
+    if let Some(target_kl) = a.target_kl {
+        let [min_lr, max_lr] = trainer::ppo::RSL_RL_LR_RANGE;
+        if !(min_lr..=max_lr).contains(&cfg.ppo.learning_rate) {
+            bail!(
+                "--target-kl {target_kl}: the starting learning rate {} lies outside the \
+                 adaptive range [{min_lr}, {max_lr}] (give --learning-rate)",
+                cfg.ppo.learning_rate
+            );
+        }
+        cfg.ppo.schedule = LrSchedule::rsl_rl(target_kl);
+    }
+    if let Some(n) = a.critic_warmup {
+        if n >= cfg.iterations {
+            bail!(
+                "--critic-warmup {n}: the stage has {} iterations; the actor would never train",
+                cfg.iterations
+            );
+        }
+        cfg.ppo.critic_warmup_iterations = n;
     }
     Ok(())
 }
@@ -1165,7 +1236,107 @@ mod tests {
             dry_run: false,
             start,
             max_action_std,
+            learning_rate: None,
+            target_kl: None,
+            critic_warmup: None,
         }
+    }
+
+    #[test]
+    fn small_completion_stages_take_the_measured_settings_and_the_others_keep_the_trackers() {
+        let reference = Path::new("runs/x.ref");
+        let task = g1_model::mjcf::Task::KickTarget;
+        for stage in [
+            Stage::SelectReward,
+            Stage::Unified,
+            Stage::TaskOnly,
+            Stage::Completion,
+        ] {
+            let mut cfg = TrainConfig::preset(train::Preset::Small, stage, task, reference);
+            let before = cfg.clone();
+            completion_recipe(train::Preset::Small, &mut cfg);
+            assert_eq!(cfg.ppo.learning_rate, 1e-4, "{stage:?}");
+            assert!(cfg.ppo.schedule == LrSchedule::rsl_rl(0.01));
+            assert_eq!(cfg.ppo.max_action_std, Some(0.5));
+            let warmup = cfg.ppo.critic_warmup_iterations;
+            assert!(
+                warmup > 0 && warmup <= cfg.iterations / 10,
+                "{stage:?}: {warmup}"
+            );
+            cfg.ppo.validate().unwrap();
+            if stage == Stage::Completion {
+                assert_eq!(cfg.tracking.reset, ResetMode::StatePool, "chaining's pool");
+            } else {
+                assert_eq!(cfg.tracking.reset, ResetMode::ReferenceStateInit);
+            }
+            for preset in [train::Preset::SmallMethod, train::Preset::Paper] {
+                let mut other = before.clone();
+                completion_recipe(preset, &mut other);
+                assert_eq!(other, before, "{preset:?} keeps the tracker's settings");
+            }
+        }
+        // A shortened stage keeps its warm-up within a tenth of it.
+        let mut cfg = TrainConfig::preset(train::Preset::Small, Stage::Unified, task, reference);
+        completion_recipe(train::Preset::Small, &mut cfg);
+        assert_eq!(cfg.ppo.critic_warmup_iterations, SMALL_CRITIC_WARMUP);
+        let mut a = args(None, None);
+        a.iterations = Some(35);
+        apply_overrides(&mut cfg, &a).unwrap();
+        assert_eq!(cfg.ppo.critic_warmup_iterations, 3);
+    }
+
+    #[test]
+    fn a_stage_takes_its_rate_kl_target_and_critic_warm_up_from_the_flags() {
+        let reference = Path::new("runs/x.ref");
+        let unified = || {
+            TrainConfig::preset(
+                train::Preset::Tiny,
+                Stage::Unified,
+                g1_model::mjcf::Task::KickTarget,
+                reference,
+            )
+        };
+        let mut cfg = unified();
+        let (lr, schedule) = (cfg.ppo.learning_rate, cfg.ppo.schedule);
+        apply_overrides(&mut cfg, &args(None, None)).unwrap();
+        assert_eq!(cfg.ppo.learning_rate, lr);
+        assert_eq!(cfg.ppo.schedule, schedule);
+        assert_eq!(cfg.ppo.critic_warmup_iterations, 0, "the method's: none");
+        let mut a = args(None, None);
+        a.learning_rate = Some(1e-4);
+        a.target_kl = Some(0.01);
+        a.iterations = Some(10);
+        a.critic_warmup = Some(3);
+        let mut cfg = unified();
+        apply_overrides(&mut cfg, &a).unwrap();
+        assert_eq!(cfg.ppo.learning_rate, 1e-4);
+        assert_eq!(
+            cfg.ppo.schedule,
+            LrSchedule::AdaptiveKl {
+                target_kl: 0.01,
+                min_lr: 1e-5,
+                max_lr: 1e-2
+            }
+        );
+        assert_eq!(cfg.ppo.critic_warmup_iterations, 3);
+        cfg.ppo.validate().unwrap();
+        // A warm-up as long as the stage would never train the actor; a starting rate outside
+        // the adaptive range could not be adapted.
+        let mut a = args(None, None);
+        a.iterations = Some(4);
+        a.critic_warmup = Some(4);
+        let e = apply_overrides(&mut unified(), &a).unwrap_err().to_string();
+        assert!(
+            e.contains("--critic-warmup 4") && e.contains("4 iterations"),
+            "{e}"
+        );
+        a.critic_warmup = Some(3);
+        apply_overrides(&mut unified(), &a).unwrap();
+        let mut a = args(None, None);
+        a.learning_rate = Some(0.5);
+        a.target_kl = Some(0.01);
+        let e = apply_overrides(&mut unified(), &a).unwrap_err().to_string();
+        assert!(e.contains("--target-kl") && e.contains("0.5"), "{e}");
     }
 
     #[test]

@@ -65,7 +65,7 @@ enum Cmd {
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
         /// Fraction of the `small` preset's iterations the demo's pipeline trains (0.05: about 6
-        /// minutes of training; with the excerpt's 5-minute tracker about 15 minutes in all on 2 cores).
+        /// minutes of training; with the excerpt's 150-iteration tracker 15–20 minutes in all on 2 cores).
         #[arg(long, default_value_t = 0.05, allow_negative_numbers = true, value_parser = g1_model::flags::positive_f64)]
         budget: f64,
         /// Only the stand: skip the pipeline.
@@ -212,11 +212,15 @@ fn main() -> Result<()> {
 /// 32 episodes after 4.4 min, README "Learning that works on two cores").
 const DEMO_EXCERPT_S: f64 = 1.0;
 
-/// Minutes of training the demo gives its tracker of the excerpt.
-const DEMO_EXCERPT_MINUTES: f64 = 5.0;
+/// Iterations of training the demo gives its tracker of the excerpt (0.61 M env steps; every
+/// 20 an in-run evaluation, the best one's policy kept). An iteration budget, not a wall-time
+/// one: the same seed and iterations give the same policy on any machine, and so the same
+/// verdict — 5 minutes of training bought 147 iterations and 91 % on one 2-core VM and 76
+/// iterations and 3 % on a slower one. About 5 minutes on the first, 10 on the second.
+const DEMO_EXCERPT_ITERATIONS: usize = 150;
 
 /// The demo's tracker: the `small` recipe on the first [`DEMO_EXCERPT_S`] of the retargeted
-/// clip (flat ground), for [`DEMO_EXCERPT_MINUTES`] of training, then judged from the first
+/// clip (flat ground), for [`DEMO_EXCERPT_ITERATIONS`] iterations, then judged from the first
 /// frame and drawn: `out/excerpt/` with its curves, `eval.json`, `video.mp4`, `frame.png` and
 /// `player.html`, and a verdict line (`verdict.txt`) that says whether the excerpt is held.
 fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result<()> {
@@ -230,9 +234,8 @@ fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result
         |n| n.to_string_lossy().into_owned(),
     );
     let run = out.join("excerpt");
-    let minutes = DEMO_EXCERPT_MINUTES;
     println!(
-        "\ntracc demo: a tracker for the first {DEMO_EXCERPT_S} s of the retargeted clip (the small recipe, {minutes:.0} min of training)"
+        "\ntracc demo: a tracker for the first {DEMO_EXCERPT_S} s of the retargeted clip (the small recipe, {DEMO_EXCERPT_ITERATIONS} iterations)"
     );
     stages::track(&stages::TrackArgs {
         task: Some(Task::Flat),
@@ -241,7 +244,7 @@ fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result
         reference: reference.display().to_string(),
         preset: trainer::train::Preset::Small,
         out: run.clone(),
-        iterations: None,
+        iterations: Some(DEMO_EXCERPT_ITERATIONS),
         envs: None,
         threads: None,
         seed: None,
@@ -254,7 +257,7 @@ fn demo_excerpt(out: &std::path::Path, clip: Option<&std::path::Path>) -> Result
         dry_run: false,
         domain_randomization: None,
         recipe: None,
-        minutes: Some(minutes),
+        minutes: None,
         eval_every: Some(20),
         eval_episodes: None,
     })?;
@@ -354,6 +357,9 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
         recipe: None,
         completion_start: None,
         max_action_std: None,
+        completion_learning_rate: None,
+        completion_target_kl: None,
+        critic_warmup: None,
     })
     .map(|_| ())
 }

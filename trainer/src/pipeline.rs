@@ -82,6 +82,16 @@ pub struct PipelineArgs {
     /// --max-action-std`.
     #[arg(long, value_parser = g1_model::flags::positive_f64)]
     pub max_action_std: Option<f64>,
+    /// The completion stages' starting learning rate: as `trainer unified --learning-rate`.
+    #[arg(long, value_parser = g1_model::flags::positive_f64)]
+    pub completion_learning_rate: Option<f64>,
+    /// The completion stages' KL-adapted learning rate: as `trainer unified --target-kl`.
+    #[arg(long, value_parser = g1_model::flags::positive_f64)]
+    pub completion_target_kl: Option<f64>,
+    /// The completion stages' critic warm-up, iterations (scaled by `--budget` like the
+    /// stages): as `trainer unified --critic-warmup`.
+    #[arg(long)]
+    pub critic_warmup: Option<usize>,
 }
 
 /// One stage's line of the summary.
@@ -286,6 +296,11 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
         dry_run: false,
         start: a.completion_start.filter(|_| stage != Stage::Completion),
         max_action_std: a.max_action_std,
+        learning_rate: a.completion_learning_rate,
+        target_kl: a.completion_target_kl,
+        critic_warmup: a.critic_warmup.map(|n| {
+            ((n as f64 * a.budget).round() as usize).min(scaled(a.preset, stage, a.budget) - 1)
+        }),
     };
 
     // Reward selection.

@@ -186,6 +186,21 @@ pub enum LrSchedule {
     },
 }
 
+impl LrSchedule {
+    /// rsl_rl's KL-adaptive rate aimed at `target_kl`, within its range ([1e-5, 1e-2]).
+    pub fn rsl_rl(target_kl: f64) -> LrSchedule {
+        let [min_lr, max_lr] = RSL_RL_LR_RANGE;
+        LrSchedule::AdaptiveKl {
+            target_kl,
+            min_lr,
+            max_lr,
+        }
+    }
+}
+
+/// The floor and ceiling of rsl_rl's adaptive learning rate.
+pub const RSL_RL_LR_RANGE: [f64; 2] = [1e-5, 1e-2];
+
 /// PPO hyper-parameters. [`Default`] gives the method's values; missing fields in a serialised
 /// configuration take their default, unknown fields are rejected.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -221,6 +236,17 @@ pub struct PpoConfig {
     /// 1.65 by the end of the kick's unified stage, 4.8 in its task-only ablation) and the
     /// training episodes end by noise long before the release time.
     pub max_action_std: Option<f64>,
+    /// A critic warm-up: this many first iterations of a stage update the critic alone (by
+    /// the value loss; the actor, its std and the learning rate stay as they are), so that a
+    /// stage with a new reward (a completion stage inheriting the tracker's critic, fitted to
+    /// the tracking return) does not move its actor on advantages of the wrong value
+    /// function. The method states none (0). Reason for it at small scale, measured on the
+    /// kick's unified stage: from the tracker's critic the first iterations' clip fraction is
+    /// 0.7–0.8 and the approximate KL 0.3–0.9 per iteration — the inherited attempt is
+    /// moved hardest exactly when the advantages mean least. With 20 of them and the rate at
+    /// 1e-5 the same stage kept the attempt (`small`'s completion default:
+    /// `complete::completion_recipe` in the trainer binary).
+    pub critic_warmup_iterations: usize,
     /// Discount γ (0.99).
     pub gamma: f64,
     /// GAE λ (0.95).
@@ -241,6 +267,7 @@ impl Default for PpoConfig {
             schedule: LrSchedule::Fixed,
             normalize_advantages: true,
             max_action_std: None,
+            critic_warmup_iterations: 0,
             gamma: 0.99,
             lambda: 0.95,
         }
@@ -363,6 +390,9 @@ pub struct LossTerms {
     /// `policy + value_coef · value − entropy_coef · entropy`, a scalar with the graph attached:
     /// call `backward` on it.
     pub total: Tensor,
+    /// `value_coef · value`, a scalar with the graph attached: what a critic-only update
+    /// (a critic warm-up) calls `backward` on.
+    pub value_total: Tensor,
     /// Clipped surrogate loss (to minimise).
     pub policy: f64,
     /// Value loss, `½ · mean` of the (clipped) squared error.
@@ -450,7 +480,8 @@ pub fn ppo_loss(
         }
         None => unclipped.mean(None::<Kind>) * 0.5,
     };
-    let total = &policy + &value * cfg.value_coef - &entropy * cfg.entropy_coef;
+    let value_total = &value * cfg.value_coef;
+    let total = &policy + &value_total - &entropy * cfg.entropy_coef;
 
     let (approx_kl, clip_fraction) = tch::no_grad(|| -> Result<(f64, f64)> {
         let kl = ((&ratio - 1.0) - &log_ratio)
@@ -478,6 +509,7 @@ pub fn ppo_loss(
     scalar("total", &total)?;
     Ok(LossTerms {
         total,
+        value_total,
         policy,
         value,
         entropy,

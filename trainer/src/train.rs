@@ -337,11 +337,7 @@ impl Lever {
             }
             Lever::AdaptiveLr => {
                 cfg.ppo.learning_rate = 1e-3;
-                cfg.ppo.schedule = ppo::LrSchedule::AdaptiveKl {
-                    target_kl: 0.01,
-                    min_lr: 1e-5,
-                    max_lr: 1e-2,
-                };
+                cfg.ppo.schedule = ppo::LrSchedule::rsl_rl(0.01);
             }
             Lever::Batch => {
                 cfg.n_envs = 512;
@@ -717,6 +713,23 @@ impl TrainConfig {
     }
 }
 
+/// What a PPO update moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UpdateScope {
+    /// The actor (its mean and std) and the critic: the clipped surrogate, the value loss and
+    /// the entropy bonus.
+    All,
+    /// The critic alone, by the value loss ([`PpoConfig::critic_warmup_iterations`]): the
+    /// actor's variables and Adam moments stay exactly as they were and the learning rate is
+    /// not adapted (the KL is zero when the actor does not move).
+    Critic,
+}
+
+/// Whether a policy variable (VarStore name) is the critic's.
+fn is_critic_variable(name: &str) -> bool {
+    name == "critic" || name.starts_with("critic.")
+}
+
 /// Adam with its moments kept by tracc (so they are checkpointed and restored exactly).
 /// Adam over a policy's variables (sorted by name, so the state files line up), β = (0.9,
 /// 0.999), ε = 1e-8, bias-corrected.
@@ -725,7 +738,14 @@ pub struct Adam {
     params: Vec<Tensor>,
     m: Vec<Tensor>,
     v: Vec<Tensor>,
+    /// Whether each variable belongs to the critic (`critic.*`): a critic-only step
+    /// ([`UpdateScope::Critic`]) moves only these.
+    critic: Vec<bool>,
+    /// Adam steps taken (the critic's bias-correction count).
     step: i64,
+    /// Adam steps in which the actor moved (its bias-correction count: a critic warm-up does
+    /// not count for the actor, whose moments are still zero after it).
+    actor_step: i64,
 }
 
 impl Adam {
@@ -739,13 +759,16 @@ impl Adam {
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let m = vars.iter().map(|(_, t)| t.zeros_like()).collect();
         let v = vars.iter().map(|(_, t)| t.zeros_like()).collect();
-        let (names, params) = vars.into_iter().unzip();
+        let (names, params): (Vec<String>, Vec<Tensor>) = vars.into_iter().unzip();
+        let critic = names.iter().map(|n| is_critic_variable(n)).collect();
         Adam {
             names,
             params,
             m,
             v,
+            critic,
             step: 0,
+            actor_step: 0,
         }
     }
 
@@ -758,16 +781,35 @@ impl Adam {
         }
     }
 
-    fn apply(&mut self, lr: f64) {
+    fn apply(&mut self, lr: f64, scope: UpdateScope) {
         self.step += 1;
-        let c1 = 1.0 - Self::B1.powi(self.step as i32);
-        let c2 = 1.0 - Self::B2.powi(self.step as i32);
+        if scope == UpdateScope::All {
+            self.actor_step += 1;
+        }
+        let corrections = |step: i64| {
+            (
+                1.0 - Self::B1.powi(step as i32),
+                1.0 - Self::B2.powi(step as i32),
+            )
+        };
+        let critic_c = corrections(self.step);
+        let actor_c = corrections(self.actor_step);
         tch::no_grad(|| {
-            for ((p, m), v) in self.params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
+            for (((p, m), v), &critic) in self
+                .params
+                .iter_mut()
+                .zip(&mut self.m)
+                .zip(&mut self.v)
+                .zip(&self.critic)
+            {
+                if scope == UpdateScope::Critic && !critic {
+                    continue;
+                }
                 let g = p.grad();
                 if !g.defined() {
                     continue;
                 }
+                let (c1, c2) = if critic { critic_c } else { actor_c };
                 // In place (three temporaries per parameter instead of fourteen: measured
                 // against PyTorch's update, this was the only gap; `trainer bench-train`).
                 let _ = m.f_lerp_(&g, 1.0 - Self::B1);
@@ -860,6 +902,29 @@ pub fn ppo_update(
     seed: u64,
     learning_rate: f64,
 ) -> Result<UpdateStats> {
+    ppo_update_scoped(
+        policy,
+        adam,
+        batch,
+        ppo,
+        seed,
+        learning_rate,
+        UpdateScope::All,
+    )
+}
+
+/// [`ppo_update`] over `scope`: with [`UpdateScope::Critic`] each minibatch steps the critic
+/// by the value loss alone (same minibatches, same gradient-norm clip), and the actor, its std
+/// and the learning rate are left exactly as they were.
+pub fn ppo_update_scoped(
+    policy: &Policy,
+    adam: &mut Adam,
+    batch: &Batch<'_>,
+    ppo: &PpoConfig,
+    seed: u64,
+    learning_rate: f64,
+    scope: UpdateScope,
+) -> Result<UpdateStats> {
     let a = ACTION_DIM;
     let total = batch.logp.len();
     let d = batch.obs.len().checked_div(total).unwrap_or(0);
@@ -918,7 +983,10 @@ pub fn ppo_update(
             )
             .map_err(ppo_err)?;
             adam.zero_grad();
-            terms.total.backward();
+            match scope {
+                UpdateScope::All => terms.total.backward(),
+                UpdateScope::Critic => terms.value_total.backward(),
+            }
             let norm = ppo::clip_grad_norm(&adam.params, ppo.max_grad_norm).map_err(ppo_err)?;
             if !norm.is_finite() {
                 return Err(ppo_err(ppo::PpoError::NonFinite {
@@ -926,11 +994,13 @@ pub fn ppo_update(
                     index: None,
                 }));
             }
-            adam.apply(lr);
-            if let Some(max_std) = ppo.max_action_std {
-                policy.cap_action_std(max_std);
+            adam.apply(lr, scope);
+            if scope == UpdateScope::All {
+                if let Some(max_std) = ppo.max_action_std {
+                    policy.cap_action_std(max_std);
+                }
+                lr = ppo::adapt_learning_rate(lr, terms.approx_kl, &ppo.schedule);
             }
-            lr = ppo::adapt_learning_rate(lr, terms.approx_kl, &ppo.schedule);
             for (k, x) in [
                 terms.policy,
                 terms.value,
@@ -1107,6 +1177,10 @@ struct Progress {
     env_steps: u64,
     learning_rate: f64,
     adam_step: i64,
+    /// The actor's Adam steps (fewer than `adam_step` after a critic warm-up; older files:
+    /// none, the same as `adam_step`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    adam_actor_step: Option<i64>,
     episodes: Vec<EpisodeState>,
     metrics: Vec<Metrics>,
     /// The adaptive start sampler's failure weights (empty in older files).
@@ -1280,6 +1354,7 @@ impl Trainer {
             env_steps: 0,
             learning_rate: cfg.ppo.learning_rate,
             adam_step: 0,
+            adam_actor_step: None,
             episodes: Vec::new(),
             metrics: Vec::new(),
             start_failures: Vec::new(),
@@ -1553,13 +1628,21 @@ impl Trainer {
             advantages: &adv,
             returns: &returns,
         };
-        let stats = ppo_update(
+        // A critic warm-up: the stage's first iterations fit the value function to this stage's
+        // reward before the actor moves on its advantages.
+        let scope = if it <= self.cfg.ppo.critic_warmup_iterations {
+            UpdateScope::Critic
+        } else {
+            UpdateScope::All
+        };
+        let stats = ppo_update_scoped(
             &self.policy,
             &mut self.adam,
             &batch,
             &self.cfg.ppo,
             self.cfg.seed ^ ((it as u64) << 16),
             self.progress.learning_rate,
+            scope,
         )
         .map_err(|e| match e {
             TrainError::Ppo { source, .. } => TrainError::Ppo {
@@ -1591,6 +1674,7 @@ impl Trainer {
         self.progress.env_steps += steps;
         self.progress.learning_rate = lr;
         self.progress.adam_step = self.adam.step;
+        self.progress.adam_actor_step = Some(self.adam.actor_step);
         let ne = episodes.len().max(1) as f64;
         let m = Metrics {
             iteration: it,
@@ -1743,6 +1827,7 @@ impl Trainer {
             }
         }
         t.adam.step = progress.adam_step;
+        t.adam.actor_step = progress.adam_actor_step.unwrap_or(progress.adam_step);
         let phys = tensor("env.physics")?;
         let width = phys.shape().get(1).copied().unwrap_or(0);
         let values: Vec<f64> = phys
@@ -2566,6 +2651,78 @@ mod tests {
         let csv = std::fs::read_to_string(run.metrics()).unwrap();
         assert_eq!(csv.lines().count(), 4, "{csv}");
         assert!(run.curves().is_file());
+        let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
+    }
+
+    /// Each variable's bits, by VarStore name, split into (critic, actor).
+    fn bits_by_part(policy: &Policy) -> (Vec<u32>, Vec<u32>) {
+        let c = policy.to_checkpoint().unwrap();
+        let (mut critic, mut actor) = (Vec::new(), Vec::new());
+        for (name, p) in &c.params {
+            let bits = p.data.iter().map(|x| x.to_bits());
+            if is_critic_variable(name) {
+                critic.extend(bits);
+            } else {
+                actor.extend(bits);
+            }
+        }
+        assert!(!critic.is_empty() && !actor.is_empty());
+        (critic, actor)
+    }
+
+    #[test]
+    fn a_critic_warm_up_leaves_the_actor_and_rate_exact_and_resumes_exactly() {
+        let (run, mut cfg) = setup("warmup");
+        cfg.ppo.critic_warmup_iterations = 2;
+        cfg.ppo.learning_rate = 1e-3;
+        cfg.ppo.schedule = ppo::LrSchedule::rsl_rl(0.01);
+        let reference = load_reference(&cfg).unwrap();
+        let mut a = Trainer::new(cfg.clone(), reference.clone(), None).unwrap();
+        let (critic0, actor0) = bits_by_part(&a.policy);
+        for it in 1..=2 {
+            let m = a.iterate().unwrap().clone();
+            let (critic, actor) = bits_by_part(&a.policy);
+            assert_eq!(
+                actor, actor0,
+                "iteration {it}: the actor moved in the warm-up"
+            );
+            assert_ne!(critic, critic0, "iteration {it}: the critic did not train");
+            assert_eq!(
+                m.learning_rate, 1e-3,
+                "the rate is not adapted in the warm-up"
+            );
+            assert!(m.approx_kl.abs() < 1e-9 && m.clip_fraction == 0.0, "{m:?}");
+        }
+        let per_iteration = (cfg.ppo.epochs * cfg.ppo.minibatches) as i64;
+        assert_eq!((a.adam.step, a.adam.actor_step), (2 * per_iteration, 0));
+        let m = a.iterate().unwrap().clone();
+        assert_ne!(
+            bits_by_part(&a.policy).1,
+            actor0,
+            "the actor trains after it"
+        );
+        assert!(m.approx_kl > 0.0);
+        assert_eq!(
+            a.adam.actor_step, per_iteration,
+            "the actor's own step count"
+        );
+        // Without the warm-up the actor moves at once.
+        let mut plain_cfg = cfg.clone();
+        plain_cfg.ppo.critic_warmup_iterations = 0;
+        let mut plain = Trainer::new(plain_cfg, reference, None).unwrap();
+        plain.iterate().unwrap();
+        assert_ne!(bits_by_part(&plain.policy).1, actor0);
+        // Killed inside the warm-up, resumed past it: the uninterrupted run's bits.
+        let mut one = cfg.clone();
+        one.iterations = 1;
+        run_stage(&run, one, None, |_, _| {}).unwrap();
+        let resumed = run_stage(&run, cfg, None, |_, _| {}).unwrap();
+        assert_eq!(resumed.iteration(), 3);
+        assert_eq!(
+            parameter_bits(&resumed.policy).unwrap(),
+            parameter_bits(&a.policy).unwrap(),
+            "the resumed warm-up run differs from the uninterrupted one"
+        );
         let _ = std::fs::remove_dir_all(run.path.parent().unwrap());
     }
 
