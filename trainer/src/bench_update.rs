@@ -18,7 +18,7 @@ use policy_export::PolicyConfig;
 use rand::{Rng, SeedableRng};
 use trainer::policy::Policy;
 use trainer::ppo::{self, PpoConfig};
-use trainer::train::{self, Adam, Batch};
+use trainer::train::{self, Adam, Batch, UpdateScope};
 
 /// Samples per update.
 const SAMPLES: usize = 4096;
@@ -125,11 +125,27 @@ fn ours(config: &PolicyConfig, threads: usize, data: &Data, ppo: &PpoConfig) -> 
     let params = policy.vs.variables().values().map(|t| t.numel()).sum();
     let mut adam = Adam::new(&policy);
     let batch = data.batch();
-    let warm = train::ppo_update(&policy, &mut adam, &batch, ppo, 0, ppo.learning_rate)?;
+    let warm = train::ppo_update(
+        &policy,
+        &mut adam,
+        &batch,
+        ppo,
+        0,
+        ppo.learning_rate,
+        UpdateScope::All,
+    )?;
     let mut best = f64::INFINITY;
     for seed in 1..=TIMED as u64 {
         let t0 = Instant::now();
-        train::ppo_update(&policy, &mut adam, &batch, ppo, seed, ppo.learning_rate)?;
+        train::ppo_update(
+            &policy,
+            &mut adam,
+            &batch,
+            ppo,
+            seed,
+            ppo.learning_rate,
+            UpdateScope::All,
+        )?;
         best = best.min(t0.elapsed().as_secs_f64());
     }
     let k = warm.minibatches.max(1) as f64;

@@ -1242,6 +1242,16 @@ mod tests {
         }
     }
 
+    /// A tiny kick unified stage's preset configuration (nothing read).
+    fn tiny_unified() -> TrainConfig {
+        TrainConfig::preset(
+            train::Preset::Tiny,
+            Stage::Unified,
+            g1_model::mjcf::Task::KickTarget,
+            Path::new("runs/x.ref"),
+        )
+    }
+
     #[test]
     fn small_completion_stages_take_the_measured_settings_and_the_others_keep_the_trackers() {
         let reference = Path::new("runs/x.ref");
@@ -1287,16 +1297,7 @@ mod tests {
 
     #[test]
     fn a_stage_takes_its_rate_kl_target_and_critic_warm_up_from_the_flags() {
-        let reference = Path::new("runs/x.ref");
-        let unified = || {
-            TrainConfig::preset(
-                train::Preset::Tiny,
-                Stage::Unified,
-                g1_model::mjcf::Task::KickTarget,
-                reference,
-            )
-        };
-        let mut cfg = unified();
+        let mut cfg = tiny_unified();
         let (lr, schedule) = (cfg.ppo.learning_rate, cfg.ppo.schedule);
         apply_overrides(&mut cfg, &args(None, None)).unwrap();
         assert_eq!(cfg.ppo.learning_rate, lr);
@@ -1307,7 +1308,7 @@ mod tests {
         a.target_kl = Some(0.01);
         a.iterations = Some(10);
         a.critic_warmup = Some(3);
-        let mut cfg = unified();
+        let mut cfg = tiny_unified();
         apply_overrides(&mut cfg, &a).unwrap();
         assert_eq!(cfg.ppo.learning_rate, 1e-4);
         assert_eq!(
@@ -1325,32 +1326,27 @@ mod tests {
         let mut a = args(None, None);
         a.iterations = Some(4);
         a.critic_warmup = Some(4);
-        let e = apply_overrides(&mut unified(), &a).unwrap_err().to_string();
+        let e = apply_overrides(&mut tiny_unified(), &a)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("--critic-warmup 4") && e.contains("4 iterations"),
             "{e}"
         );
         a.critic_warmup = Some(3);
-        apply_overrides(&mut unified(), &a).unwrap();
+        apply_overrides(&mut tiny_unified(), &a).unwrap();
         let mut a = args(None, None);
         a.learning_rate = Some(0.5);
         a.target_kl = Some(0.01);
-        let e = apply_overrides(&mut unified(), &a).unwrap_err().to_string();
+        let e = apply_overrides(&mut tiny_unified(), &a)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--target-kl") && e.contains("0.5"), "{e}");
     }
 
     #[test]
     fn a_stage_takes_its_start_and_std_bound_from_the_flags_and_refuses_a_state_pool() {
-        let reference = Path::new("runs/x.ref");
-        let unified = || {
-            TrainConfig::preset(
-                train::Preset::Tiny,
-                Stage::Unified,
-                g1_model::mjcf::Task::KickTarget,
-                reference,
-            )
-        };
-        let mut cfg = unified();
+        let mut cfg = tiny_unified();
         apply_overrides(&mut cfg, &args(None, None)).unwrap();
         assert_eq!(
             cfg.tracking.reset,
@@ -1358,7 +1354,7 @@ mod tests {
             "the method's start"
         );
         assert_eq!(cfg.ppo.max_action_std, None);
-        let mut cfg = unified();
+        let mut cfg = tiny_unified();
         apply_overrides(
             &mut cfg,
             &args(Some(ResetMode::ReferenceStateInit), Some(0.5)),
@@ -1366,13 +1362,13 @@ mod tests {
         .unwrap();
         assert_eq!(cfg.tracking.reset, ResetMode::ReferenceStateInit);
         assert_eq!(cfg.ppo.max_action_std, Some(0.5));
-        let mut cfg = unified();
+        let mut cfg = tiny_unified();
         assert!(apply_overrides(&mut cfg, &args(Some(ResetMode::StatePool), None)).is_err());
         let mut chain = TrainConfig::preset(
             train::Preset::Tiny,
             Stage::Completion,
             g1_model::mjcf::Task::KickTarget,
-            reference,
+            Path::new("runs/x.ref"),
         );
         let err = apply_overrides(&mut chain, &args(Some(ResetMode::FirstFrame), None));
         assert!(err.is_err(), "chain starts from its pool only");

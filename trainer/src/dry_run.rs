@@ -16,7 +16,7 @@ use g1_model::contract::ACTION_DIM;
 use tch::Tensor;
 use trainer::env::TrackingEnv;
 use trainer::policy::Policy;
-use trainer::train::{self, Adam, Batch, TrainConfig};
+use trainer::train::{self, Adam, Batch, TrainConfig, UpdateScope};
 
 /// Timed update minibatches (after one warm-up) whose median the projection uses.
 const MINIBATCH_REPEATS: usize = 5;
@@ -172,7 +172,15 @@ pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<f64> {
         ..cfg.ppo
     };
     let mut adam = Adam::new(&policy);
-    train::ppo_update(&policy, &mut adam, &batch, &one, 1, cfg.ppo.learning_rate)?;
+    train::ppo_update(
+        &policy,
+        &mut adam,
+        &batch,
+        &one,
+        1,
+        cfg.ppo.learning_rate,
+        UpdateScope::All,
+    )?;
     let activations = rss_bytes().saturating_sub(before_update) as f64;
     // The median of several timed minibatches after the warm-up: one timing is at the mercy of
     // whatever else the machine does in that second (two earlier dry runs of the same update
@@ -187,6 +195,7 @@ pub fn run(cfg: &TrainConfig, reference: &motion::Reference) -> Result<f64> {
                 &one,
                 2 + k as u64,
                 cfg.ppo.learning_rate,
+                UpdateScope::All,
             )
             .map(|_| t0.elapsed().as_secs_f64())
         })

@@ -892,31 +892,11 @@ pub struct UpdateStats {
 
 /// The PPO update: `ppo.epochs` passes of `ppo.minibatches` shuffled minibatches (pass `e`
 /// shuffled by `seed ^ e`), each a clipped-surrogate loss, backward pass, global gradient-norm
-/// clip and an Adam step at the (possibly adaptive) learning rate. The batch moves to the
-/// policy's device once.
+/// clip and an Adam step at the (possibly adaptive) learning rate, over `scope`: with
+/// [`UpdateScope::Critic`] each minibatch steps the critic by the value loss alone (same
+/// minibatches, same gradient-norm clip), and the actor, its std and the learning rate are left
+/// exactly as they were. The batch moves to the policy's device once.
 pub fn ppo_update(
-    policy: &Policy,
-    adam: &mut Adam,
-    batch: &Batch<'_>,
-    ppo: &PpoConfig,
-    seed: u64,
-    learning_rate: f64,
-) -> Result<UpdateStats> {
-    ppo_update_scoped(
-        policy,
-        adam,
-        batch,
-        ppo,
-        seed,
-        learning_rate,
-        UpdateScope::All,
-    )
-}
-
-/// [`ppo_update`] over `scope`: with [`UpdateScope::Critic`] each minibatch steps the critic
-/// by the value loss alone (same minibatches, same gradient-norm clip), and the actor, its std
-/// and the learning rate are left exactly as they were.
-pub fn ppo_update_scoped(
     policy: &Policy,
     adam: &mut Adam,
     batch: &Batch<'_>,
@@ -1635,7 +1615,7 @@ impl Trainer {
         } else {
             UpdateScope::All
         };
-        let stats = ppo_update_scoped(
+        let stats = ppo_update(
             &self.policy,
             &mut self.adam,
             &batch,
