@@ -258,17 +258,7 @@ impl Kind {
                 .iter()
                 .find(|r| r.link_faults & link_fault::TASK_BLOCK != 0)
                 .map(|r| r.tick),
-            Kind::Frozen => {
-                let mut newest: Option<u64> = None;
-                recs.iter().find_map(|r| {
-                    let s = r.state?;
-                    if newest.is_some_and(|n| s.tick <= n) {
-                        return Some(r.tick);
-                    }
-                    newest = Some(s.tick);
-                    None
-                })
-            }
+            Kind::Frozen => frozen_onset(recs.iter().map(|r| (r.tick, r.state.map(|s| s.tick)))),
             // After the last fresh state nothing comes again.
             Kind::ServerKill | Kind::StaleSeq => {
                 let last = recs.iter().rposition(|r| r.state.is_some())?;
@@ -276,6 +266,25 @@ impl Kind {
             }
         }
     }
+}
+
+/// The tick at which the freeze that lasts began: the first record of the last run of states
+/// no newer than the newest before them (records without a state neither start nor end a run).
+/// A state that repeats once and then advances again — the server a tick late under load, which
+/// the controller's watchdog rightly tolerates — is not the injected fault, which freezes the
+/// state until the segment ends.
+fn frozen_onset(ticks: impl Iterator<Item = (u64, Option<u64>)>) -> Option<u64> {
+    let (mut newest, mut onset) = (None::<u64>, None);
+    for (tick, state_tick) in ticks {
+        let Some(s) = state_tick else { continue };
+        if newest.is_some_and(|n| s <= n) {
+            onset.get_or_insert(tick);
+        } else {
+            newest = Some(s);
+            onset = None;
+        }
+    }
+    onset
 }
 
 /// SplitMix64: the fault schedule's generator (seeded, no dependency).
@@ -737,4 +746,39 @@ pub fn run(minutes: f64, seed: u64, out: &Path) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::frozen_onset;
+
+    fn onset(states: &[Option<u64>]) -> Option<u64> {
+        frozen_onset(states.iter().enumerate().map(|(i, s)| (i as u64, *s)))
+    }
+
+    #[test]
+    fn the_frozen_fault_is_the_freeze_that_lasts_not_a_state_one_tick_late() {
+        // Advancing throughout: never frozen; a missing state is not a freeze.
+        assert_eq!(onset(&[Some(0), Some(1), None, Some(2), Some(3)]), None);
+        // Frozen from record 3 to the end.
+        assert_eq!(
+            onset(&[Some(0), Some(1), Some(2), Some(2), Some(2)]),
+            Some(3)
+        );
+        // The server a tick late at record 1 (a repeat, then advancing again), then the
+        // injected freeze from record 5: the fault is the one at 5.
+        let late_then_frozen = [
+            Some(0),
+            Some(0),
+            Some(1),
+            Some(2),
+            Some(3),
+            Some(3),
+            None,
+            Some(3),
+        ];
+        assert_eq!(onset(&late_then_frozen), Some(5));
+        // A stale (older) state counts like a repeated one.
+        assert_eq!(onset(&[Some(0), Some(5), Some(4), Some(4)]), Some(2));
+    }
 }

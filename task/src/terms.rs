@@ -135,9 +135,9 @@ impl Target {
         }
     }
 
-    /// Distance from `p` to the target, m (`planar`: horizontal only).
-    fn distance_m(self, g: &Geometry, s: &Sample, p: &[f64; 3], planar: bool) -> f64 {
-        let c = match self {
+    /// The target point nearest to `p`, m.
+    fn point_m(self, g: &Geometry, s: &Sample, p: &[f64; 3]) -> [f64; 3] {
+        match self {
             Target::Pad => g.pad_center_m,
             Target::Ball => s.ball_in_world_m,
             Target::Goal => g.goal_center_m,
@@ -151,7 +151,24 @@ impl Target {
                 let o = g.log_start_top_m;
                 [o[0] + a * u[0], o[1] + a * u[1], o[2]]
             }
-        };
+        }
+    }
+
+    /// The unit vector from `p` to the target point (zero at it).
+    fn direction(self, g: &Geometry, s: &Sample, p: &[f64; 3]) -> [f64; 3] {
+        let c = self.point_m(g, s, p);
+        let d = [c[0] - p[0], c[1] - p[1], c[2] - p[2]];
+        let n = norm(&d);
+        if n > 0.0 {
+            [d[0] / n, d[1] / n, d[2] / n]
+        } else {
+            [0.0; 3]
+        }
+    }
+
+    /// Distance from `p` to the target, m (`planar`: horizontal only).
+    fn distance_m(self, g: &Geometry, s: &Sample, p: &[f64; 3], planar: bool) -> f64 {
+        let c = self.point_m(g, s, p);
         let d = [
             p[0] - c[0],
             p[1] - c[1],
@@ -261,6 +278,20 @@ pub enum TermKind {
         /// The speed that scores 1, m/s.
         speed_m_s: f64,
     },
+    /// A foot's swing at a target: its speed toward the target over `speed_m_s`, clamped to
+    /// [0, 1], times the approach kernel `exp(−(d/σ)²)` of its distance — paid while the foot
+    /// moves at the target near it (the kick's forward swing), nothing for moving away or for
+    /// a foot far off. The strike's latch and speed are sparse; this is their dense lead-in.
+    Swing {
+        /// Which foot (or feet): only feet carry a velocity in the sample.
+        body: Body,
+        /// What it swings at.
+        target: Target,
+        /// The speed toward the target that scores 1, m/s.
+        speed_m_s: f64,
+        /// Width of the distance kernel, m.
+        sigma_m: f64,
+    },
     /// The ball's speed toward the goal, `clamp(v · û / speed, 0, 1)`.
     BallSpeedToGoal {
         /// The speed that scores 1, m/s.
@@ -357,6 +388,7 @@ impl TermKind {
             TermKind::LoadedContact { .. } => "loaded-contact",
             TermKind::Latched { .. } => "latched",
             TermKind::StrikeSpeed { .. } => "strike-speed",
+            TermKind::Swing { .. } => "swing",
             TermKind::BallSpeedToGoal { .. } => "ball-speed-to-goal",
             TermKind::BallGoalDistance { .. } => "ball-goal-distance",
             TermKind::Hover { .. } => "hover",
@@ -377,12 +409,13 @@ impl TermKind {
     }
 
     /// Every library name.
-    pub const NAMES: [&'static str; 21] = [
+    pub const NAMES: [&'static str; 22] = [
         "approach",
         "contact",
         "loaded-contact",
         "latched",
         "strike-speed",
+        "swing",
         "ball-speed-to-goal",
         "ball-goal-distance",
         "hover",
@@ -487,6 +520,25 @@ impl TermKind {
                 task_only(Task::KickTarget, "strike-speed")?;
                 positive("speed_m_s", speed_m_s)
             }
+            TermKind::Swing {
+                body,
+                target,
+                speed_m_s,
+                sigma_m,
+            } => {
+                if !matches!(
+                    body,
+                    Body::LeftFoot | Body::RightFoot | Body::EitherFoot | Body::BothFeet
+                ) {
+                    return Err(format!(
+                        "`swing` needs a foot selector (only feet carry a velocity), got `{}`",
+                        serde_name(&body)
+                    ));
+                }
+                target_ok(target)?;
+                positive("speed_m_s", speed_m_s)?;
+                positive("sigma_m", sigma_m)
+            }
             TermKind::BallSpeedToGoal { speed_m_s } => {
                 task_only(Task::Football, "ball-speed-to-goal")?;
                 positive("speed_m_s", speed_m_s)
@@ -581,6 +633,21 @@ impl TermKind {
             TermKind::StrikeSpeed { speed_m_s } => {
                 (st.strike_speed_m_s / speed_m_s).clamp(0.0, 1.0)
             }
+            TermKind::Swing {
+                body,
+                target,
+                speed_m_s,
+                sigma_m,
+            } => body.combine(|i| {
+                let Some(v) = s.feet_vel_in_world_m_s.get(i) else {
+                    return 0.0;
+                };
+                let p = point(s, i);
+                let d = target.distance_m(g, s, &p, false);
+                let to = target.direction(g, s, &p);
+                let toward = v[0] * to[0] + v[1] * to[1] + v[2] * to[2];
+                (toward / speed_m_s).clamp(0.0, 1.0) * kernel(d, sigma_m)
+            }),
             TermKind::BallSpeedToGoal { speed_m_s } => {
                 let b = s.ball_in_world_m;
                 let to = [g.goal_center_m[0] - b[0], g.goal_center_m[1] - b[1], 0.0];
@@ -1164,6 +1231,70 @@ mod tests {
         assert_eq!(v(TermKind::NotFallen, Task::BoxJump, &fallen, &s), 1.0);
         fallen.fallen = true;
         assert_eq!(v(TermKind::NotFallen, Task::BoxJump, &fallen, &s), 0.0);
+    }
+
+    #[test]
+    fn the_swing_pays_a_foot_moving_at_the_target_near_it_and_nothing_else() {
+        let g = geometry(Task::KickTarget);
+        let st = TaskState::default();
+        let swing = |body| TermKind::Swing {
+            body,
+            target: Target::Pad,
+            speed_m_s: 2.5,
+            sigma_m: 0.5,
+        };
+        let mut s = standing();
+        // The right foot 0.3 m behind the pad centre and level with it.
+        let c = g.pad_center_m;
+        s.feet_in_world_m[1] = [c[0] - 0.3, c[1], c[2]];
+        let near = (-(0.3f64 / 0.5).powi(2)).exp();
+        s.feet_vel_in_world_m_s = [[0.0; 3], [2.5, 0.0, 0.0]];
+        assert!(close(
+            v(swing(Body::RightFoot), Task::KickTarget, &st, &s),
+            near
+        ));
+        // Faster than the full-score speed is clamped; half the speed pays half.
+        s.feet_vel_in_world_m_s[1] = [6.0, 0.0, 0.0];
+        assert!(close(
+            v(swing(Body::RightFoot), Task::KickTarget, &st, &s),
+            near
+        ));
+        s.feet_vel_in_world_m_s[1] = [1.25, 0.0, 0.0];
+        assert!(close(
+            v(swing(Body::RightFoot), Task::KickTarget, &st, &s),
+            0.5 * near
+        ));
+        // Moving away, or across the line to the pad, pays nothing.
+        s.feet_vel_in_world_m_s[1] = [-2.5, 0.0, 0.0];
+        assert_eq!(v(swing(Body::RightFoot), Task::KickTarget, &st, &s), 0.0);
+        s.feet_vel_in_world_m_s[1] = [0.0, 2.5, 0.0];
+        assert!(v(swing(Body::RightFoot), Task::KickTarget, &st, &s).abs() < 1e-12);
+        // The still left foot pays nothing; either foot takes the swinging one.
+        s.feet_vel_in_world_m_s[1] = [2.5, 0.0, 0.0];
+        assert_eq!(v(swing(Body::LeftFoot), Task::KickTarget, &st, &s), 0.0);
+        assert!(close(
+            v(swing(Body::EitherFoot), Task::KickTarget, &st, &s),
+            near
+        ));
+        // The same swing 1 m farther off is paid by the kernel's tail only.
+        s.feet_in_world_m[1][0] -= 1.0;
+        let far = v(swing(Body::RightFoot), Task::KickTarget, &st, &s);
+        assert!(close(far, (-(1.3f64 / 0.5).powi(2)).exp()), "{far}");
+        // Only feet carry velocities; targets and widths are checked.
+        for bad in [Body::RightPalm, Body::EitherPalm, Body::Pelvis] {
+            let e = swing(bad).check(Task::KickTarget).unwrap_err();
+            assert!(e.contains("foot selector"), "{e}");
+        }
+        assert!(swing(Body::RightFoot).check(Task::Football).is_err());
+        let e = TermKind::Swing {
+            body: Body::RightFoot,
+            target: Target::Pad,
+            speed_m_s: 0.0,
+            sigma_m: 0.5,
+        }
+        .check(Task::KickTarget)
+        .unwrap_err();
+        assert!(e.contains("speed_m_s"), "{e}");
     }
 
     #[test]

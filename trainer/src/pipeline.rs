@@ -89,7 +89,8 @@ pub struct PipelineArgs {
     #[arg(long, value_parser = g1_model::flags::positive_f64)]
     pub completion_target_kl: Option<f64>,
     /// The completion stages' critic warm-up, iterations (scaled by `--budget` like the
-    /// stages): as `trainer unified --critic-warmup`.
+    /// stages): as `trainer unified --critic-warmup`; refused before anything trains when at
+    /// this budget it would fill a whole stage (reward selection is the shortest).
     #[arg(long)]
     pub critic_warmup: Option<usize>,
 }
@@ -157,6 +158,34 @@ fn scaled(preset: Preset, stage: Stage, budget: f64) -> usize {
     ((stage.iterations(preset) as f64 * budget).round() as usize).max(1)
 }
 
+/// The completion stages' critic warm-up at this budget (`--critic-warmup` × `--budget`),
+/// refused by name when it would fill a whole stage: the shortest completion stage
+/// (reward selection) must still train its actor.
+fn scaled_critic_warmup(a: &PipelineArgs) -> Result<Option<usize>> {
+    let Some(n) = a.critic_warmup else {
+        return Ok(None);
+    };
+    let warm = (n as f64 * a.budget).round() as usize;
+    for stage in [
+        Stage::SelectReward,
+        Stage::Unified,
+        Stage::TaskOnly,
+        Stage::Completion,
+    ] {
+        let its = scaled(a.preset, stage, a.budget);
+        if warm >= its {
+            let stage = format!("{stage:?}");
+            bail!(
+                "--critic-warmup {n} (× --budget {} = {warm} iterations) fills the whole {} stage \
+                 ({its} iterations at this budget): its actor would never train",
+                a.budget,
+                stage
+            );
+        }
+    }
+    Ok(Some(warm))
+}
+
 fn last_metrics(run: &Path) -> Option<[f64; 3]> {
     let text = std::fs::read_to_string(run.join("metrics.csv")).ok()?;
     let mut lines = text.lines();
@@ -210,6 +239,7 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
     if !(a.budget.is_finite() && a.budget > 0.0) {
         bail!("--budget {}: must be a positive fraction", a.budget);
     }
+    let critic_warmup = scaled_critic_warmup(a)?;
     let spec = task::TaskSpec::resolve(&a.spec)?;
     let task = spec.task();
     std::fs::create_dir_all(&a.out).with_context(|| format!("create {}", a.out.display()))?;
@@ -298,9 +328,7 @@ pub fn run(a: &PipelineArgs) -> Result<Summary> {
         max_action_std: a.max_action_std,
         learning_rate: a.completion_learning_rate,
         target_kl: a.completion_target_kl,
-        critic_warmup: a.critic_warmup.map(|n| {
-            ((n as f64 * a.budget).round() as usize).min(scaled(a.preset, stage, a.budget) - 1)
-        }),
+        critic_warmup,
     };
 
     // Reward selection.
@@ -760,4 +788,59 @@ pub fn write_summary(s: &Summary, out: &Path) -> Result<()> {
     println!("\n{md}");
     println!("wrote {}/summary.md and summary.json", out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(budget: f64, critic_warmup: Option<usize>) -> PipelineArgs {
+        PipelineArgs {
+            input: "synthetic".into(),
+            spec: "kick-target".into(),
+            preset: Preset::Small,
+            out: PathBuf::from("unused"),
+            budget,
+            envs: None,
+            threads: None,
+            episodes: 1,
+            sweep_points: 1,
+            no_ablations: true,
+            dry_run: true,
+            no_render: true,
+            video_width: 640,
+            video_height: 480,
+            domain_randomization: None,
+            recipe: None,
+            completion_start: None,
+            max_action_std: None,
+            completion_learning_rate: None,
+            completion_target_kl: None,
+            critic_warmup,
+        }
+    }
+
+    #[test]
+    fn the_critic_warm_up_scales_with_the_budget_and_one_that_fills_a_stage_is_refused() {
+        assert_eq!(scaled_critic_warmup(&args(1.0, None)).unwrap(), None);
+        assert_eq!(
+            scaled_critic_warmup(&args(1.0, Some(20))).unwrap(),
+            Some(20)
+        );
+        // A tenth of the budget: 20 → 2, reward selection 140 → 14.
+        assert_eq!(scaled_critic_warmup(&args(0.1, Some(20))).unwrap(), Some(2));
+        assert_eq!(
+            scaled_critic_warmup(&args(0.1, Some(130))).unwrap(),
+            Some(13)
+        );
+        // 140 × 0.1 = 14 warm-up iterations fill reward selection's 14: refused by name, not
+        // silently cut to 13.
+        let e = scaled_critic_warmup(&args(0.1, Some(140)))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--critic-warmup 140") && e.contains("SelectReward") && e.contains("14"),
+            "{e}"
+        );
+    }
 }

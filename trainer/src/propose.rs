@@ -687,7 +687,7 @@ const SIGMA_RAD_S: Param = p(
     "angular-speed kernel width, rad/s",
 );
 
-const TERMS: [TermDoc; 21] = [
+const TERMS: [TermDoc; 22] = [
     TermDoc {
         name: "approach",
         penalty: false,
@@ -742,6 +742,26 @@ const TERMS: [TermDoc; 21] = [
         only: &[Task::KickTarget],
         what: "the strike's speed (fastest a foot moved while touching the pad) over speed_m_s, clamped to [0, 1]; 0 before the strike",
         params: &[p("speed_m_s", Kind::Number, "the speed that scores 1, m/s")],
+    },
+    TermDoc {
+        name: "swing",
+        penalty: false,
+        only: &[],
+        what: "a foot's speed toward the target over speed_m_s, clamped to [0, 1], times the kernel exp(-(d/sigma)^2) of its distance: paid while the foot swings at the target near it (a kick's forward swing)",
+        params: &[
+            p(
+                "body",
+                Kind::Body,
+                "a foot selector (only feet carry a velocity)",
+            ),
+            p("target", Kind::Target, "what it swings at"),
+            p(
+                "speed_m_s",
+                Kind::Number,
+                "the speed toward the target that scores 1, m/s",
+            ),
+            p("sigma_m", Kind::Number, "distance kernel width, m (> 0)"),
+        ],
     },
     TermDoc {
         name: "ball-speed-to-goal",
