@@ -339,27 +339,10 @@ fn demo_pipeline(task: Task, budget: f64, out: &std::path::Path) -> Result<()> {
     let input = "synthetic".to_string();
     println!("\ntracc demo: the pipeline on {input} ({budget} of the small budget)");
     pipeline::run(&pipeline::PipelineArgs {
-        input,
-        spec: task.name().into(),
-        preset: trainer::train::Preset::Small,
-        out: out.join("pipeline"),
         budget,
-        envs: None,
-        threads: None,
         episodes: 8,
-        sweep_points: 12,
         no_ablations: true,
-        dry_run: false,
-        no_render: false,
-        video_width: 640,
-        video_height: 480,
-        domain_randomization: None,
-        recipe: None,
-        completion_start: None,
-        max_action_std: None,
-        completion_learning_rate: None,
-        completion_target_kl: None,
-        critic_warmup: None,
+        ..pipeline::PipelineArgs::new(input, task.name().into(), out.join("pipeline"))
     })
     .map(|_| ())
 }

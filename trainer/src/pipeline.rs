@@ -95,6 +95,36 @@ pub struct PipelineArgs {
     pub critic_warmup: Option<usize>,
 }
 
+impl PipelineArgs {
+    /// The command line's defaults for this input, spec and output folder: what `trainer
+    /// pipeline INPUT --spec SPEC --out OUT` parses to (a unit test holds the two equal).
+    pub fn new(input: String, spec: String, out: PathBuf) -> Self {
+        PipelineArgs {
+            input,
+            spec,
+            preset: Preset::Small,
+            out,
+            budget: 1.0,
+            envs: None,
+            threads: None,
+            episodes: 16,
+            sweep_points: 12,
+            no_ablations: false,
+            dry_run: false,
+            no_render: false,
+            video_width: 640,
+            video_height: 480,
+            domain_randomization: None,
+            recipe: None,
+            completion_start: None,
+            max_action_std: None,
+            completion_learning_rate: None,
+            completion_target_kl: None,
+            critic_warmup: None,
+        }
+    }
+}
+
 /// One stage's line of the summary.
 #[derive(Debug, Clone, Serialize)]
 pub struct StageSummary {
@@ -796,28 +826,31 @@ mod tests {
 
     fn args(budget: f64, critic_warmup: Option<usize>) -> PipelineArgs {
         PipelineArgs {
-            input: "synthetic".into(),
-            spec: "kick-target".into(),
-            preset: Preset::Small,
-            out: PathBuf::from("unused"),
             budget,
-            envs: None,
-            threads: None,
-            episodes: 1,
-            sweep_points: 1,
-            no_ablations: true,
-            dry_run: true,
-            no_render: true,
-            video_width: 640,
-            video_height: 480,
-            domain_randomization: None,
-            recipe: None,
-            completion_start: None,
-            max_action_std: None,
-            completion_learning_rate: None,
-            completion_target_kl: None,
             critic_warmup,
+            ..PipelineArgs::new("synthetic".into(), "kick-target".into(), "unused".into())
         }
+    }
+
+    #[test]
+    fn the_defaults_are_the_command_lines() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            a: PipelineArgs,
+        }
+        let parsed = <Cli as clap::Parser>::try_parse_from([
+            "pipeline",
+            "synthetic",
+            "--spec",
+            "kick-target",
+            "--out",
+            "runs/x",
+        ])
+        .unwrap()
+        .a;
+        let built = PipelineArgs::new("synthetic".into(), "kick-target".into(), "runs/x".into());
+        assert_eq!(format!("{parsed:?}"), format!("{built:?}"));
     }
 
     #[test]
